@@ -1,0 +1,1 @@
+//! Passenger load factor prediction (under construction).
