@@ -1,0 +1,93 @@
+//! Grid and solver settings (SPEC.md, "Dynamic programming").
+
+use serde::{Deserialize, Serialize};
+
+/// The discretisation of state and control.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DpGrid {
+    /// Lowest SOC_sc on the grid (below the 0.50 window, so slack states exist).
+    pub soc_sc_min: f64,
+    /// Highest SOC_sc on the grid.
+    pub soc_sc_max: f64,
+    /// Number of SOC_sc grid points (551 = 0.1 % steps over 45-100 %).
+    pub soc_sc_points: usize,
+    /// Number of supercapacitor power levels (odd, so that P_sc = 0 is one of them).
+    pub control_levels: usize,
+    /// Largest |P_sc| on the control grid, W. `None`: what the pack delivers at
+    /// full SOC and full current (≈ 439.5 kW for the default pack).
+    pub p_sc_max_w: Option<f64>,
+}
+
+impl Default for DpGrid {
+    fn default() -> Self {
+        Self { soc_sc_min: 0.45, soc_sc_max: 1.00, soc_sc_points: 551, control_levels: 201, p_sc_max_w: None }
+    }
+}
+
+/// Everything the solver needs besides the problem itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DpConfig {
+    /// State and control grids.
+    pub grid: DpGrid,
+    /// Weight of the terminal charge-sustaining condition `SOC_sc(N) ≥ target`,
+    /// USD per unit SOC short of the target.
+    pub terminal_weight_usd_per_soc: f64,
+    /// Time step, s.
+    pub dt_s: f64,
+}
+
+impl Default for DpConfig {
+    fn default() -> Self {
+        Self { grid: DpGrid::default(), terminal_weight_usd_per_soc: 1000.0, dt_s: 1.0 }
+    }
+}
+
+/// Why a plan could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DpError {
+    #[error("DP setting `{field}`: {reason}")]
+    BadConfig { field: &'static str, reason: String },
+    #[error("DP input `{field}`: {reason}")]
+    BadInput { field: &'static str, reason: String },
+    #[error("no feasible control at step {step} from SOC_sc {soc_sc:.4}: demand {p_demand_w:.0} W is beyond both stores")]
+    NoFeasibleControl { step: usize, soc_sc: f64, p_demand_w: f64 },
+}
+
+impl DpConfig {
+    /// Checks the settings once.
+    pub fn validate(&self) -> Result<(), DpError> {
+        let g = &self.grid;
+        let bad = |field, reason: String| Err(DpError::BadConfig { field, reason });
+        if !(g.soc_sc_min.is_finite() && g.soc_sc_max.is_finite() && 0.0 <= g.soc_sc_min && g.soc_sc_min < g.soc_sc_max && g.soc_sc_max <= 1.0) {
+            return bad("grid.soc_sc_min/soc_sc_max", format!("need 0 <= min < max <= 1, got [{}, {}]", g.soc_sc_min, g.soc_sc_max));
+        }
+        if !(3..=100_000).contains(&g.soc_sc_points) {
+            return bad("grid.soc_sc_points", format!("{} must be in 3..=100000", g.soc_sc_points));
+        }
+        if !(3..=100_001).contains(&g.control_levels) || g.control_levels % 2 == 0 {
+            return bad("grid.control_levels", format!("{} must be odd and in 3..=100001 (P_sc = 0 must be on the grid)", g.control_levels));
+        }
+        if let Some(p) = g.p_sc_max_w {
+            if !(p.is_finite() && p > 0.0) {
+                return bad("grid.p_sc_max_w", format!("{p} must be finite and > 0"));
+            }
+        }
+        if !(self.terminal_weight_usd_per_soc.is_finite() && self.terminal_weight_usd_per_soc >= 0.0) {
+            return bad("terminal_weight_usd_per_soc", format!("{} must be finite and >= 0", self.terminal_weight_usd_per_soc));
+        }
+        if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
+            return bad("dt_s", format!("{} must be finite and > 0", self.dt_s));
+        }
+        Ok(())
+    }
+
+    /// The same settings with `factor` times finer grids (for refinement studies).
+    pub fn refined(&self, factor: usize) -> Self {
+        let mut c = self.clone();
+        c.grid.soc_sc_points = (self.grid.soc_sc_points - 1) * factor + 1;
+        c.grid.control_levels = (self.grid.control_levels - 1) * factor + 1;
+        c
+    }
+}

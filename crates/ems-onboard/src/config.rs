@@ -1,0 +1,226 @@
+//! The extracted control rule and the controller's configuration (SPEC "Rule extraction and
+//! the onboard controller"), validated once in [`ControllerConfig::validate`].
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+/// Linear rule `P_sc = slope · P_demand + intercept_w`, fitted in the cloud by least squares
+/// to the DP trajectory (paper §3.2.2, Fig. 11).
+///
+/// Following a reference, only the `slope` is used: it splits the prediction error `ΔP`.
+/// Without a reference both terms give the SC power directly.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Rule {
+    /// Share of the demand (or of the demand error) given to the supercapacitor, W/W.
+    pub slope: f64,
+    /// SC power at zero demand, W (positive = the SC discharges).
+    pub intercept_w: f64,
+}
+
+impl Rule {
+    /// The built-in rule used before any rule has been received: `slope = 0.5`,
+    /// `intercept_w = 0`.
+    ///
+    /// Why these values: with no plan the controller knows neither the route nor the load, so
+    /// it picks the most neutral split that still protects the battery. An even split halves
+    /// the battery's C-rate peaks compared with battery-only operation, and a zero intercept
+    /// means the SC neither drains into nor fills from the battery while the bus stands
+    /// (`P_demand = 0` gives `P_sc = 0`), so the SOC_sc the trip starts with is not wasted
+    /// before the first plan arrives. The SOC guards keep the SC in its window whatever the
+    /// slope. The first reference (normally within the first minute) replaces this rule.
+    pub const DEFAULT: Rule = Rule {
+        slope: 0.5,
+        intercept_w: 0.0,
+    };
+
+    /// The rule's SC power for a demand, W: `slope · p_demand_w + intercept_w`.
+    pub fn p_sc_w(&self, p_demand_w: f64) -> f64 {
+        self.slope * p_demand_w + self.intercept_w
+    }
+
+    /// True if both coefficients are finite.
+    pub fn is_finite(&self) -> bool {
+        self.slope.is_finite() && self.intercept_w.is_finite()
+    }
+}
+
+impl Default for Rule {
+    /// [`Rule::DEFAULT`].
+    fn default() -> Self {
+        Rule::DEFAULT
+    }
+}
+
+/// Parameters of the onboard controller; defaults from SPEC.md (§3.2.3 of the paper).
+///
+/// Check it with [`ControllerConfig::validate`] (done by [`crate::OnboardController::new`]);
+/// the pure functions [`crate::follow_reference`] and [`crate::pure_rule`] trust it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ControllerConfig {
+    /// Lower SOC_sc guard, fraction (default 0.51: the 50 % window plus a 1 % buffer). Below
+    /// it the SC may not be asked to discharge more.
+    pub soc_sc_low: f64,
+    /// Upper SOC_sc guard, fraction (default 0.99). Above it the SC may not be asked to charge
+    /// more.
+    pub soc_sc_high: f64,
+    /// Rule used when no rule was ever received (default [`Rule::DEFAULT`], see there why).
+    pub default_rule: Rule,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            soc_sc_low: 0.51,
+            soc_sc_high: 0.99,
+            default_rule: Rule::DEFAULT,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks `0 <= soc_sc_low < soc_sc_high <= 1` (all finite) and a finite default rule.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let in_unit = |x: f64| (0.0..=1.0).contains(&x);
+        if !in_unit(self.soc_sc_low) || !in_unit(self.soc_sc_high) {
+            return Err(ConfigError::SocGuardOutsideUnitInterval {
+                soc_sc_low: self.soc_sc_low,
+                soc_sc_high: self.soc_sc_high,
+            });
+        }
+        if self.soc_sc_low >= self.soc_sc_high {
+            return Err(ConfigError::SocGuardsNotIncreasing {
+                soc_sc_low: self.soc_sc_low,
+                soc_sc_high: self.soc_sc_high,
+            });
+        }
+        if !self.default_rule.is_finite() {
+            return Err(ConfigError::NonFiniteDefaultRule(self.default_rule));
+        }
+        Ok(())
+    }
+}
+
+/// Why a [`ControllerConfig`] was rejected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ConfigError {
+    /// A SOC guard is NaN or outside `[0, 1]`.
+    SocGuardOutsideUnitInterval {
+        /// The rejected lower guard.
+        soc_sc_low: f64,
+        /// The rejected upper guard.
+        soc_sc_high: f64,
+    },
+    /// `soc_sc_low >= soc_sc_high`.
+    SocGuardsNotIncreasing {
+        /// The rejected lower guard.
+        soc_sc_low: f64,
+        /// The rejected upper guard.
+        soc_sc_high: f64,
+    },
+    /// The default rule has a non-finite coefficient.
+    NonFiniteDefaultRule(Rule),
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::SocGuardOutsideUnitInterval {
+                soc_sc_low,
+                soc_sc_high,
+            } => write!(
+                f,
+                "controller config: soc_sc_low = {soc_sc_low} and soc_sc_high = {soc_sc_high} \
+                 must both be SOC fractions in [0, 1]"
+            ),
+            ConfigError::SocGuardsNotIncreasing {
+                soc_sc_low,
+                soc_sc_high,
+            } => write!(
+                f,
+                "controller config: soc_sc_low = {soc_sc_low} must be below \
+                 soc_sc_high = {soc_sc_high}"
+            ),
+            ConfigError::NonFiniteDefaultRule(rule) => write!(
+                f,
+                "controller config: default_rule must have finite coefficients, got slope = {} \
+                 and intercept_w = {}",
+                rule.slope, rule.intercept_w
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_matches_spec_and_is_valid() {
+        let cfg = ControllerConfig::default();
+        assert_eq!(cfg.soc_sc_low, 0.51);
+        assert_eq!(cfg.soc_sc_high, 0.99);
+        assert_eq!(cfg.default_rule, Rule::DEFAULT);
+        assert_eq!(cfg.validate(), Ok(()));
+    }
+
+    #[test]
+    fn guards_outside_unit_interval_or_nan_are_rejected() {
+        for (low, high) in [
+            (-0.1, 0.99),
+            (0.51, 1.2),
+            (f64::NAN, 0.99),
+            (0.51, f64::NAN),
+        ] {
+            let cfg = ControllerConfig {
+                soc_sc_low: low,
+                soc_sc_high: high,
+                ..ControllerConfig::default()
+            };
+            assert!(matches!(
+                cfg.validate(),
+                Err(ConfigError::SocGuardOutsideUnitInterval { .. })
+            ));
+        }
+    }
+
+    #[test]
+    fn guards_in_wrong_order_are_rejected() {
+        let cfg = ControllerConfig {
+            soc_sc_low: 0.99,
+            soc_sc_high: 0.51,
+            ..ControllerConfig::default()
+        };
+        assert!(matches!(
+            cfg.validate(),
+            Err(ConfigError::SocGuardsNotIncreasing { .. })
+        ));
+    }
+
+    #[test]
+    fn non_finite_default_rule_is_rejected() {
+        let cfg = ControllerConfig {
+            default_rule: Rule {
+                slope: f64::INFINITY,
+                intercept_w: 0.0,
+            },
+            ..ControllerConfig::default()
+        };
+        let err = cfg.validate().unwrap_err();
+        assert!(matches!(err, ConfigError::NonFiniteDefaultRule(_)));
+        assert!(err.to_string().contains("default_rule"));
+    }
+
+    #[test]
+    fn rule_evaluates_slope_times_demand_plus_intercept() {
+        let rule = Rule {
+            slope: 0.6,
+            intercept_w: -2_000.0,
+        };
+        // 0.6 * 50 kW - 2 kW = 28 kW.
+        assert_eq!(rule.p_sc_w(50_000.0), 28_000.0);
+    }
+}

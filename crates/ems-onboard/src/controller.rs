@@ -1,0 +1,276 @@
+//! The stateful onboard controller: holds the latest plan and rule, picks the law each second.
+
+use crate::config::{ConfigError, ControllerConfig, Rule};
+use crate::limits::PowerLimits;
+use crate::reference::{Reference, ReferenceError};
+use crate::split::{follow_reference, pure_rule_because, FallbackReason, Split};
+
+/// The 1 Hz onboard controller of Fig. 12.
+///
+/// It keeps the last valid [`Reference`] and the last [`Rule`] received. Each
+/// [`step`](OnboardController::step) follows the reference if it covers `now_s`, and otherwise
+/// runs the pure rule with the last rule received (or the configured default rule if none
+/// ever arrived). Stepping never allocates and never panics.
+#[derive(Debug, Clone)]
+pub struct OnboardController {
+    config: ControllerConfig,
+    reference: Option<Reference>,
+    received_rule: Option<Rule>,
+}
+
+impl OnboardController {
+    /// A controller with no plan yet; fails if `config` does not validate.
+    pub fn new(config: ControllerConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Ok(OnboardController {
+            config,
+            reference: None,
+            received_rule: None,
+        })
+    }
+
+    /// Installs a new plan, replacing the old one, and remembers its rule as the last rule
+    /// received. An invalid plan (see [`Reference::validate`]) is rejected and the old plan
+    /// and rule are kept.
+    pub fn install_reference(&mut self, reference: Reference) -> Result<(), ReferenceError> {
+        reference.validate()?;
+        self.received_rule = Some(reference.rule);
+        self.reference = Some(reference);
+        Ok(())
+    }
+
+    /// One control step.
+    ///
+    /// * `now_s`: controller clock, s (the clock the plans' `start_s` refers to).
+    /// * `p_demand_w`: the *actual* demand at the DC bus, W (positive = traction).
+    /// * `soc_sc`: measured SC state of charge, fraction.
+    /// * `limits`: hard limits of this second.
+    ///
+    /// Returns the split with its [`crate::Mode`]: following the reference, the pure rule with
+    /// the reason for the fallback, or battery-only after a fault (see [`crate::Fault`]).
+    pub fn step(
+        &mut self,
+        now_s: f64,
+        p_demand_w: f64,
+        soc_sc: f64,
+        limits: &PowerLimits,
+    ) -> Split {
+        let fallback = match &self.reference {
+            None => FallbackReason::NoPlan,
+            Some(reference) => match reference.point_at(now_s) {
+                Ok(point) => {
+                    return follow_reference(
+                        p_demand_w,
+                        &point,
+                        reference.rule,
+                        soc_sc,
+                        &self.config,
+                        limits,
+                    )
+                }
+                Err(reason) => reason,
+            },
+        };
+        pure_rule_because(
+            fallback,
+            p_demand_w,
+            self.last_rule(),
+            soc_sc,
+            &self.config,
+            limits,
+        )
+    }
+
+    /// The rule the pure-rule fallback uses now: the last one received, else the default rule.
+    pub fn last_rule(&self) -> Rule {
+        self.received_rule.unwrap_or(self.config.default_rule)
+    }
+
+    /// True if the installed plan covers `now_s` (see [`Reference::index_at`]).
+    pub fn has_valid_reference(&self, now_s: f64) -> bool {
+        self.reference
+            .as_ref()
+            .is_some_and(|r| r.index_at(now_s).is_ok())
+    }
+
+    /// The installed plan, valid or not.
+    pub fn reference(&self) -> Option<&Reference> {
+        self.reference.as_ref()
+    }
+
+    /// The configuration the controller was built with.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The state machine: which law and which rule is used when.
+    use super::*;
+    use crate::split::{Fault, Mode};
+
+    const PLAN_RULE: Rule = Rule {
+        slope: 0.6,
+        intercept_w: -5_000.0,
+    };
+
+    fn wide() -> PowerLimits {
+        PowerLimits::new(-500_000.0, 500_000.0, -500_000.0, 500_000.0).unwrap()
+    }
+
+    /// 3 s of plan from t = 10 s, valid 2.5 s: demand 100 kW = 40 kW battery + 60 kW SC.
+    fn plan() -> Reference {
+        Reference {
+            start_s: 10.0,
+            dt_s: 1.0,
+            valid_for_s: 2.5,
+            p_demand_ref_w: vec![100_000.0; 3],
+            p_bat_ref_w: vec![40_000.0; 3],
+            p_sc_ref_w: vec![60_000.0; 3],
+            rule: PLAN_RULE,
+        }
+    }
+
+    fn controller() -> OnboardController {
+        OnboardController::new(ControllerConfig::default()).unwrap()
+    }
+
+    #[test]
+    fn without_any_plan_the_default_rule_is_used() {
+        let mut ctl = controller();
+        assert_eq!(ctl.last_rule(), Rule::DEFAULT);
+        assert!(!ctl.has_valid_reference(0.0));
+        // Default rule 0.5·P + 0: 100 kW → SC 50 kW, battery 50 kW.
+        let s = ctl.step(0.0, 100_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::NoPlan));
+        assert_eq!((s.p_bat_w, s.p_sc_w), (50_000.0, 50_000.0));
+    }
+
+    #[test]
+    fn a_valid_plan_is_followed() {
+        let mut ctl = controller();
+        ctl.install_reference(plan()).unwrap();
+        assert!(ctl.has_valid_reference(11.0));
+        assert_eq!(ctl.last_rule(), PLAN_RULE);
+        // t = 11 s, ΔP = +20 kW: SC 60 + 12 = 72 kW, battery 40 + 8 = 48 kW.
+        let s = ctl.step(11.0, 120_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::FollowReference);
+        assert_eq!((s.p_bat_w, s.p_sc_w), (48_000.0, 72_000.0));
+    }
+
+    #[test]
+    fn an_expired_plan_falls_back_to_its_rule() {
+        let mut ctl = controller();
+        ctl.install_reference(plan()).unwrap();
+        // t = 12.5 s = start + validity: expired although sample 2 exists.
+        assert!(!ctl.has_valid_reference(12.5));
+        // Plan rule 0.6·120 − 5 = 67 kW SC, battery 53 kW.
+        let s = ctl.step(12.5, 120_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::Expired));
+        assert_eq!((s.p_bat_w, s.p_sc_w), (53_000.0, 67_000.0));
+    }
+
+    #[test]
+    fn a_plan_that_has_not_started_falls_back_to_the_last_rule() {
+        let mut ctl = controller();
+        ctl.install_reference(plan()).unwrap();
+        let s = ctl.step(9.0, 120_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::OutOfRange));
+        assert_eq!((s.p_bat_w, s.p_sc_w), (53_000.0, 67_000.0));
+    }
+
+    #[test]
+    fn a_plan_shorter_than_its_validity_falls_back_past_its_end() {
+        let mut ctl = controller();
+        let mut r = plan();
+        r.valid_for_s = 60.0;
+        ctl.install_reference(r).unwrap();
+        assert!(ctl.has_valid_reference(12.9));
+        let s = ctl.step(13.0, 120_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::OutOfRange));
+    }
+
+    #[test]
+    fn an_invalid_plan_is_rejected_and_the_old_one_kept() {
+        let mut ctl = controller();
+        ctl.install_reference(plan()).unwrap();
+        let mut bad = plan();
+        bad.p_sc_ref_w[1] = f64::NAN;
+        bad.rule = Rule {
+            slope: 0.1,
+            intercept_w: 0.0,
+        };
+        assert!(matches!(
+            ctl.install_reference(bad),
+            Err(ReferenceError::NonFiniteSample { index: 1, .. })
+        ));
+        assert_eq!(ctl.reference(), Some(&plan()));
+        assert_eq!(ctl.last_rule(), PLAN_RULE);
+        let s = ctl.step(11.0, 120_000.0, 0.8, &wide());
+        assert_eq!((s.mode, s.p_sc_w), (Mode::FollowReference, 72_000.0));
+    }
+
+    #[test]
+    fn an_invalid_first_plan_leaves_the_default_rule() {
+        let mut ctl = controller();
+        let mut bad = plan();
+        bad.dt_s = 0.0;
+        assert!(ctl.install_reference(bad).is_err());
+        assert_eq!(ctl.last_rule(), Rule::DEFAULT);
+        let s = ctl.step(11.0, 100_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::NoPlan));
+    }
+
+    #[test]
+    fn a_newer_plan_replaces_the_older_one() {
+        let mut ctl = controller();
+        ctl.install_reference(plan()).unwrap();
+        let newer = Reference {
+            start_s: 12.0,
+            valid_for_s: 60.0,
+            rule: Rule {
+                slope: 0.2,
+                intercept_w: 1_000.0,
+            },
+            ..plan()
+        };
+        ctl.install_reference(newer).unwrap();
+        assert!(!ctl.has_valid_reference(11.0));
+        // The old plan is gone: t = 11 s is before the new start, pure rule with the new rule
+        // 0.2·100 + 1 = 21 kW.
+        let s = ctl.step(11.0, 100_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::OutOfRange));
+        assert_eq!(s.p_sc_w, 21_000.0);
+    }
+
+    #[test]
+    fn nan_clock_falls_back_to_the_rule() {
+        let mut ctl = controller();
+        ctl.install_reference(plan()).unwrap();
+        let s = ctl.step(f64::NAN, 100_000.0, 0.8, &wide());
+        assert_eq!(s.mode, Mode::PureRule(FallbackReason::NonFiniteTime));
+        assert_eq!(s.p_sc_w, 55_000.0);
+    }
+
+    #[test]
+    fn nan_measurements_run_battery_only_in_every_mode() {
+        let mut ctl = controller();
+        let s = ctl.step(0.0, f64::NAN, 0.8, &wide());
+        assert_eq!(s.mode, Mode::BatteryOnly(Fault::NonFiniteDemand));
+        ctl.install_reference(plan()).unwrap();
+        let s = ctl.step(11.0, 100_000.0, f64::NAN, &wide());
+        assert_eq!(s.mode, Mode::BatteryOnly(Fault::NonFiniteSoc));
+        assert_eq!((s.p_bat_w, s.p_sc_w, s.p_unserved_w), (100_000.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn an_invalid_config_is_rejected() {
+        let cfg = ControllerConfig {
+            soc_sc_low: 0.99,
+            soc_sc_high: 0.51,
+            ..ControllerConfig::default()
+        };
+        assert!(OnboardController::new(cfg).is_err());
+    }
+}

@@ -1,0 +1,80 @@
+//! The control step runs on the vehicle control unit every second: it must not allocate.
+//! A counting global allocator (per thread, so the test harness does not interfere) proves
+//! it for every mode of the controller.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use ems_onboard::{ControllerConfig, OnboardController, PowerLimits, Reference, Rule};
+
+struct CountingAllocator;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards every call unchanged to the system allocator; it only counts.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        // SAFETY: same contract as our caller's.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` was allocated by `System` with `layout`.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        // SAFETY: same contract as our caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
+
+#[test]
+fn step_allocates_nothing_in_any_mode() {
+    let limits = PowerLimits::new(-134_400.0, 403_200.0, -453_600.0, 453_600.0).unwrap();
+    let mut ctl = OnboardController::new(ControllerConfig::default()).unwrap();
+    let mut sink = 0.0;
+    let before = allocations();
+    // No plan yet: default rule; and the fault paths.
+    for (now_s, p_demand_w, soc_sc) in [(0.0, 1e5, 0.8), (0.0, f64::NAN, 0.8), (0.0, 1e5, f64::NAN)]
+    {
+        sink += ctl.step(now_s, p_demand_w, soc_sc, &limits).p_bat_w;
+    }
+    assert_eq!(allocations(), before, "step allocated without a plan");
+
+    ctl.install_reference(Reference {
+        start_s: 10.0,
+        dt_s: 1.0,
+        valid_for_s: 60.0,
+        p_demand_ref_w: vec![1e5; 1200],
+        p_bat_ref_w: vec![4e4; 1200],
+        p_sc_ref_w: vec![6e4; 1200],
+        rule: Rule {
+            slope: 0.6,
+            intercept_w: -2e3,
+        },
+    })
+    .unwrap();
+    let before = allocations();
+    // Before the plan, following it, after its validity, and at both SOC guards.
+    for k in 0..100 {
+        let now_s = f64::from(k);
+        let soc_sc = 0.45 + 0.006 * f64::from(k);
+        sink += ctl
+            .step(now_s, 5e4 * f64::from(k % 7) - 1e5, soc_sc, &limits)
+            .p_sc_w;
+    }
+    assert_eq!(allocations(), before, "step allocated with a plan");
+    assert!(sink.is_finite());
+}
