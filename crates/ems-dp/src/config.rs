@@ -25,22 +25,35 @@ impl Default for DpGrid {
     }
 }
 
+/// How the end of the profile is valued (the charge-sustaining condition
+/// towards the fixed target `SOC_sc_target`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum TerminalCondition {
+    /// Price the end state at what it costs to bring SOC_sc back to the target
+    /// at `power_w` from (or into) the battery while the bus stands, with the
+    /// same cost model. This is exactly the settlement the strategies are
+    /// compared on (SPEC.md §4.5), so the DP minimises the settled cost.
+    Settlement { power_w: f64 },
+    /// A linear penalty on the shortfall below the target, USD per unit SOC.
+    Penalty { weight_usd_per_soc: f64 },
+}
+
 /// Everything the solver needs besides the problem itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DpConfig {
     /// State and control grids.
     pub grid: DpGrid,
-    /// Weight of the terminal charge-sustaining condition `SOC_sc(N) ≥ target`,
-    /// USD per unit SOC short of the target.
-    pub terminal_weight_usd_per_soc: f64,
+    /// Charge-sustaining terminal condition towards the target.
+    pub terminal: TerminalCondition,
     /// Time step, s.
     pub dt_s: f64,
 }
 
 impl Default for DpConfig {
     fn default() -> Self {
-        Self { grid: DpGrid::default(), terminal_weight_usd_per_soc: 1000.0, dt_s: 1.0 }
+        Self { grid: DpGrid::default(), terminal: TerminalCondition::Settlement { power_w: 20_000.0 }, dt_s: 1.0 }
     }
 }
 
@@ -74,8 +87,14 @@ impl DpConfig {
                 return bad("grid.p_sc_max_w", format!("{p} must be finite and > 0"));
             }
         }
-        if !(self.terminal_weight_usd_per_soc.is_finite() && self.terminal_weight_usd_per_soc >= 0.0) {
-            return bad("terminal_weight_usd_per_soc", format!("{} must be finite and >= 0", self.terminal_weight_usd_per_soc));
+        match self.terminal {
+            TerminalCondition::Settlement { power_w } if !(power_w.is_finite() && power_w > 0.0) => {
+                return bad("terminal.power_w", format!("{power_w} must be finite and > 0"));
+            }
+            TerminalCondition::Penalty { weight_usd_per_soc: w } if !(w.is_finite() && w >= 0.0) => {
+                return bad("terminal.weight_usd_per_soc", format!("{w} must be finite and >= 0"));
+            }
+            _ => {}
         }
         if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
             return bad("dt_s", format!("{} must be finite and > 0", self.dt_s));

@@ -37,7 +37,7 @@ pub struct Plan {
     pub soc_bat: Vec<f64>,
     /// Sum of the stage costs, USD.
     pub cost: StageCost,
-    /// Terminal penalty, USD, when the plan reaches the end of the profile (else 0).
+    /// Terminal cost (settlement or penalty), USD, when the plan reaches the end of the profile (else 0).
     pub terminal_penalty_usd: f64,
     /// Optimal cost-to-go the table predicts at the start state, USD.
     pub value_at_start_usd: f64,
@@ -153,7 +153,7 @@ impl ValueTable {
             plan.soc_bat.push(soc_bat);
         }
         if end == n {
-            plan.terminal_penalty_usd = ValueTable::terminal_usd(&self.config, self.soc_sc_target, x);
+            plan.terminal_penalty_usd = self.terminal_usd(x);
         } else {
             plan.value_at_end_usd = self.value_usd(end, x).unwrap_or(f64::INFINITY);
         }

@@ -1,6 +1,6 @@
 //! Optimality, consistency and refinement of the DP planner.
 
-use ems_dp::{fit_rule, solve, DpConfig, DpGrid, DpProblem};
+use ems_dp::{fit_rule, solve, DpConfig, DpGrid, DpProblem, TerminalCondition};
 use hess_model::{BusModel, DriveCycle, StageCost, SyntheticCycleParams};
 
 fn china_cycle() -> Option<DriveCycle> {
@@ -46,7 +46,8 @@ fn simulate(model: &BusModel, demand: &[f64], controls_w: &[f64], x0: f64, cfg: 
         );
         x = xn;
     }
-    Some(total.total_usd() + cfg.terminal_weight_usd_per_soc * (0.8 - x).max(0.0))
+    let TerminalCondition::Penalty { weight_usd_per_soc } = cfg.terminal else { panic!("test uses the penalty terminal") };
+    Some(total.total_usd() + weight_usd_per_soc * (0.8 - x).max(0.0))
 }
 
 #[test]
@@ -58,6 +59,7 @@ fn no_control_sequence_beats_the_dp_on_a_short_horizon() {
     // interpolation error is far below the cost gaps between sequences.
     let cfg = DpConfig {
         grid: DpGrid { soc_sc_min: 0.70, soc_sc_max: 0.90, soc_sc_points: 2001, control_levels: 7, p_sc_max_w: Some(300_000.0) },
+        terminal: TerminalCondition::Penalty { weight_usd_per_soc: 1000.0 },
         ..Default::default()
     };
     let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
@@ -105,7 +107,7 @@ fn dp_uses_the_supercapacitor_and_beats_battery_only() {
     let model = BusModel::default();
     let cycle = synthetic(600.0);
     let demand = model.vehicle.demand_profile_w(&cycle, 1.0);
-    let cfg = DpConfig::default();
+    let cfg = DpConfig { terminal: TerminalCondition::Penalty { weight_usd_per_soc: 1000.0 }, ..Default::default() };
     let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
     let table = solve(&problem, &cfg).unwrap();
     let plan = table.roll_out(0, 0.8, usize::MAX).unwrap();
