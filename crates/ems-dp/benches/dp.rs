@@ -7,21 +7,44 @@ use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
 
 fn bench_dp(c: &mut Criterion) {
     let model = BusModel::default();
-    let cycle = DriveCycle::synthetic(&SyntheticCycleParams { duration_s: 1200.0, ..Default::default() })
-        .expect("default synthetic cycle");
+    let cycle = DriveCycle::synthetic(&SyntheticCycleParams {
+        duration_s: 1200.0,
+        ..Default::default()
+    })
+    .expect("default synthetic cycle");
     let demand = model.vehicle.demand_profile_w(&cycle, 1.0);
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
     let grids = [
         ("551x201", DpGrid::default()),
-        ("201x201", DpGrid { soc_sc_points: 201, ..DpGrid::default() }),
+        (
+            "201x201",
+            DpGrid {
+                soc_sc_points: 201,
+                ..DpGrid::default()
+            },
+        ),
     ];
-    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let all = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let mut group = c.benchmark_group("dp_1200_steps");
     group.sample_size(10);
     for threads in [1, all] {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool");
         for (name, grid) in &grids {
-            let cfg = DpConfig { grid: grid.clone(), ..Default::default() };
+            let cfg = DpConfig {
+                grid: grid.clone(),
+                ..Default::default()
+            };
             group.bench_function(format!("{name}_{threads}t"), |b| {
                 b.iter(|| pool.install(|| solve(&problem, &cfg).expect("solve")))
             });

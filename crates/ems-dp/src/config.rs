@@ -21,7 +21,13 @@ pub struct DpGrid {
 
 impl Default for DpGrid {
     fn default() -> Self {
-        Self { soc_sc_min: 0.45, soc_sc_max: 1.00, soc_sc_points: 551, control_levels: 201, p_sc_max_w: None }
+        Self {
+            soc_sc_min: 0.45,
+            soc_sc_max: 1.00,
+            soc_sc_points: 551,
+            control_levels: 201,
+            p_sc_max_w: None,
+        }
     }
 }
 
@@ -53,7 +59,11 @@ pub struct DpConfig {
 
 impl Default for DpConfig {
     fn default() -> Self {
-        Self { grid: DpGrid::default(), terminal: TerminalCondition::Settlement { power_w: 20_000.0 }, dt_s: 1.0 }
+        Self {
+            grid: DpGrid::default(),
+            terminal: TerminalCondition::Settlement { power_w: 20_000.0 },
+            dt_s: 1.0,
+        }
     }
 }
 
@@ -65,7 +75,11 @@ pub enum DpError {
     #[error("DP input `{field}`: {reason}")]
     BadInput { field: &'static str, reason: String },
     #[error("no feasible control at step {step} from SOC_sc {soc_sc:.4}: demand {p_demand_w:.0} W is beyond both stores")]
-    NoFeasibleControl { step: usize, soc_sc: f64, p_demand_w: f64 },
+    NoFeasibleControl {
+        step: usize,
+        soc_sc: f64,
+        p_demand_w: f64,
+    },
 }
 
 impl DpConfig {
@@ -73,14 +87,34 @@ impl DpConfig {
     pub fn validate(&self) -> Result<(), DpError> {
         let g = &self.grid;
         let bad = |field, reason: String| Err(DpError::BadConfig { field, reason });
-        if !(g.soc_sc_min.is_finite() && g.soc_sc_max.is_finite() && 0.0 <= g.soc_sc_min && g.soc_sc_min < g.soc_sc_max && g.soc_sc_max <= 1.0) {
-            return bad("grid.soc_sc_min/soc_sc_max", format!("need 0 <= min < max <= 1, got [{}, {}]", g.soc_sc_min, g.soc_sc_max));
+        if !(g.soc_sc_min.is_finite()
+            && g.soc_sc_max.is_finite()
+            && 0.0 <= g.soc_sc_min
+            && g.soc_sc_min < g.soc_sc_max
+            && g.soc_sc_max <= 1.0)
+        {
+            return bad(
+                "grid.soc_sc_min/soc_sc_max",
+                format!(
+                    "need 0 <= min < max <= 1, got [{}, {}]",
+                    g.soc_sc_min, g.soc_sc_max
+                ),
+            );
         }
         if !(3..=100_000).contains(&g.soc_sc_points) {
-            return bad("grid.soc_sc_points", format!("{} must be in 3..=100000", g.soc_sc_points));
+            return bad(
+                "grid.soc_sc_points",
+                format!("{} must be in 3..=100000", g.soc_sc_points),
+            );
         }
-        if !(3..=100_001).contains(&g.control_levels) || g.control_levels % 2 == 0 {
-            return bad("grid.control_levels", format!("{} must be odd and in 3..=100001 (P_sc = 0 must be on the grid)", g.control_levels));
+        if !(3..=100_001).contains(&g.control_levels) || g.control_levels.is_multiple_of(2) {
+            return bad(
+                "grid.control_levels",
+                format!(
+                    "{} must be odd and in 3..=100001 (P_sc = 0 must be on the grid)",
+                    g.control_levels
+                ),
+            );
         }
         if let Some(p) = g.p_sc_max_w {
             if !(p.is_finite() && p > 0.0) {
@@ -88,11 +122,21 @@ impl DpConfig {
             }
         }
         match self.terminal {
-            TerminalCondition::Settlement { power_w } if !(power_w.is_finite() && power_w > 0.0) => {
-                return bad("terminal.power_w", format!("{power_w} must be finite and > 0"));
+            TerminalCondition::Settlement { power_w }
+                if !(power_w.is_finite() && power_w > 0.0) =>
+            {
+                return bad(
+                    "terminal.power_w",
+                    format!("{power_w} must be finite and > 0"),
+                );
             }
-            TerminalCondition::Penalty { weight_usd_per_soc: w } if !(w.is_finite() && w >= 0.0) => {
-                return bad("terminal.weight_usd_per_soc", format!("{w} must be finite and >= 0"));
+            TerminalCondition::Penalty {
+                weight_usd_per_soc: w,
+            } if !(w.is_finite() && w >= 0.0) => {
+                return bad(
+                    "terminal.weight_usd_per_soc",
+                    format!("{w} must be finite and >= 0"),
+                );
             }
             _ => {}
         }

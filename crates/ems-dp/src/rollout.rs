@@ -73,7 +73,12 @@ impl ValueTable {
     /// on the grid's range, not only grid points) for at most `max_steps` steps
     /// (clipped at the end of the profile). Each step evaluates every control at
     /// the *continuous* state against the interpolated cost-to-go of the next step.
-    pub fn roll_out(&self, start_step: usize, soc_sc: f64, max_steps: usize) -> Result<Plan, DpError> {
+    pub fn roll_out(
+        &self,
+        start_step: usize,
+        soc_sc: f64,
+        max_steps: usize,
+    ) -> Result<Plan, DpError> {
         let n = self.steps();
         if start_step >= n {
             return Err(DpError::BadInput {
@@ -88,11 +93,13 @@ impl ValueTable {
                 reason: format!("{soc_sc} is outside the DP grid [{x_lo}, {x_hi}]"),
             });
         }
-        let value_at_start_usd = self.value_usd(start_step, soc_sc).ok_or(DpError::NoFeasibleControl {
-            step: start_step,
-            soc_sc,
-            p_demand_w: self.p_demand_w[start_step],
-        })?;
+        let value_at_start_usd =
+            self.value_usd(start_step, soc_sc)
+                .ok_or(DpError::NoFeasibleControl {
+                    step: start_step,
+                    soc_sc,
+                    p_demand_w: self.p_demand_w[start_step],
+                })?;
         let end = start_step.saturating_add(max_steps).min(n);
         let sc = &self.model.supercap;
         let dt = self.config.dt_s;
@@ -119,9 +126,13 @@ impl ValueTable {
             let mut best: Option<(f64, usize, f64, f64)> = None;
             for j in bat.lo..bat.hi {
                 let p_sc = self.p_sc_grid[j];
-                let Ok(i_sc) = sc.current_a(x, p_sc) else { continue };
+                let Ok(i_sc) = sc.current_a(x, p_sc) else {
+                    continue;
+                };
                 let xn = sc.next_soc(x, i_sc, dt);
-                let Some(v) = interpolate(next, x_lo, dx, xn) else { continue };
+                let Some(v) = interpolate(next, x_lo, dx, xn) else {
+                    continue;
+                };
                 let c = bat.cost[j]
                     + self.model.cost.loss_usd(i_sc, sc.resistance_ohm(), dt)
                     + self.model.cost.sc_penalty_usd(xn, window)
@@ -130,7 +141,11 @@ impl ValueTable {
                     best = Some((c, j, i_sc, xn));
                 }
             }
-            let (_, j, i_sc, xn) = best.ok_or(DpError::NoFeasibleControl { step: k, soc_sc: x, p_demand_w: p_dem })?;
+            let (_, j, i_sc, xn) = best.ok_or(DpError::NoFeasibleControl {
+                step: k,
+                soc_sc: x,
+                p_demand_w: p_dem,
+            })?;
             let p_sc = self.p_sc_grid[j];
             let p_bat = p_dem - p_sc;
             let i_bat = bat.current_a[j];
@@ -143,10 +158,20 @@ impl ValueTable {
                 // The backward pass priced the battery window at the held SOC;
                 // the roll-out reports the window on the integrated SOC.
                 penalty_usd: self.model.cost.sc_penalty_usd(xn, window)
-                    + self.model.cost.bat_penalty_usd(self.soc_bat, self.model.bat_window()),
+                    + self
+                        .model
+                        .cost
+                        .bat_penalty_usd(self.soc_bat, self.model.bat_window()),
             };
             plan.cost += cost;
-            plan.steps.push(PlanStep { p_demand_w: p_dem, p_bat_w: p_bat, p_sc_w: p_sc, i_bat_a: i_bat, i_sc_a: i_sc, cost });
+            plan.steps.push(PlanStep {
+                p_demand_w: p_dem,
+                p_bat_w: p_bat,
+                p_sc_w: p_sc,
+                i_bat_a: i_bat,
+                i_sc_a: i_sc,
+                cost,
+            });
             x = xn;
             soc_bat = soc_bat_next;
             plan.soc_sc.push(x);

@@ -44,7 +44,12 @@ pub fn fit_rule(p_demand_w: &[f64], p_sc_w: &[f64], min_demand_std_w: f64) -> Op
     // R² = 1 − SS_res/SS_tot; a constant P_sc that the line fits exactly has R² = 1.
     let ss_res = (syy - slope * sxy).max(0.0);
     let r2 = if syy > 0.0 { 1.0 - ss_res / syy } else { 1.0 };
-    Some(RuleFit { slope, intercept_w, r2, points: n })
+    Some(RuleFit {
+        slope,
+        intercept_w,
+        r2,
+        points: n,
+    })
 }
 
 #[cfg(test)]

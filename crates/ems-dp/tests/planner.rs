@@ -13,12 +13,22 @@ fn china_cycle() -> Option<DriveCycle> {
 }
 
 fn synthetic(duration_s: f64) -> DriveCycle {
-    DriveCycle::synthetic(&SyntheticCycleParams { duration_s, ..Default::default() }).unwrap()
+    DriveCycle::synthetic(&SyntheticCycleParams {
+        duration_s,
+        ..Default::default()
+    })
+    .unwrap()
 }
 
 /// Cost of a fixed control sequence simulated with the DP's own model
 /// (continuous SOC_sc, battery SOC held), or None if any step is infeasible.
-fn simulate(model: &BusModel, demand: &[f64], controls_w: &[f64], x0: f64, cfg: &DpConfig) -> Option<f64> {
+fn simulate(
+    model: &BusModel,
+    demand: &[f64],
+    controls_w: &[f64],
+    x0: f64,
+    cfg: &DpConfig,
+) -> Option<f64> {
     let soc_bat = 0.6;
     let op = model.battery.operating_point(soc_bat);
     let af = model.cost.aging().age_factor(2e-5);
@@ -46,7 +56,9 @@ fn simulate(model: &BusModel, demand: &[f64], controls_w: &[f64], x0: f64, cfg: 
         );
         x = xn;
     }
-    let TerminalCondition::Penalty { weight_usd_per_soc } = cfg.terminal else { panic!("test uses the penalty terminal") };
+    let TerminalCondition::Penalty { weight_usd_per_soc } = cfg.terminal else {
+        panic!("test uses the penalty terminal")
+    };
     Some(total.total_usd() + weight_usd_per_soc * (0.8 - x).max(0.0))
 }
 
@@ -54,15 +66,31 @@ fn simulate(model: &BusModel, demand: &[f64], controls_w: &[f64], x0: f64, cfg: 
 fn no_control_sequence_beats_the_dp_on_a_short_horizon() {
     let model = BusModel::default();
     // Six steps with a traction peak, a coast and a braking: the SC is worth using.
-    let demand = [150_000.0, 320_000.0, 60_000.0, -40_000.0, -180_000.0, 90_000.0];
+    let demand = [
+        150_000.0, 320_000.0, 60_000.0, -40_000.0, -180_000.0, 90_000.0,
+    ];
     // Few controls (exhaustive search is 7^6 sequences); a fine state grid so
     // interpolation error is far below the cost gaps between sequences.
     let cfg = DpConfig {
-        grid: DpGrid { soc_sc_min: 0.70, soc_sc_max: 0.90, soc_sc_points: 2001, control_levels: 7, p_sc_max_w: Some(300_000.0) },
-        terminal: TerminalCondition::Penalty { weight_usd_per_soc: 1000.0 },
+        grid: DpGrid {
+            soc_sc_min: 0.70,
+            soc_sc_max: 0.90,
+            soc_sc_points: 2001,
+            control_levels: 7,
+            p_sc_max_w: Some(300_000.0),
+        },
+        terminal: TerminalCondition::Penalty {
+            weight_usd_per_soc: 1000.0,
+        },
         ..Default::default()
     };
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
     let table = solve(&problem, &cfg).unwrap();
     let plan = table.roll_out(0, 0.8, demand.len()).unwrap();
     let dp_cost = plan.total_usd();
@@ -97,9 +125,16 @@ fn no_control_sequence_beats_the_dp_on_a_short_horizon() {
     // The DP roll-out is itself one of the sequences, so best <= dp_cost; the DP
     // must have found the best one (up to float rounding).
     assert!(best <= dp_cost + 1e-12);
-    assert!(dp_cost <= best * (1.0 + 1e-9), "DP {dp_cost} vs exhaustive {best}");
+    assert!(
+        dp_cost <= best * (1.0 + 1e-9),
+        "DP {dp_cost} vs exhaustive {best}"
+    );
     // And the backward value predicted that cost.
-    assert!((plan.value_at_start_usd - dp_cost).abs() <= 1e-6 * dp_cost, "{} vs {dp_cost}", plan.value_at_start_usd);
+    assert!(
+        (plan.value_at_start_usd - dp_cost).abs() <= 1e-6 * dp_cost,
+        "{} vs {dp_cost}",
+        plan.value_at_start_usd
+    );
 }
 
 #[test]
@@ -107,29 +142,64 @@ fn dp_uses_the_supercapacitor_and_beats_battery_only() {
     let model = BusModel::default();
     let cycle = synthetic(600.0);
     let demand = model.vehicle.demand_profile_w(&cycle, 1.0);
-    let cfg = DpConfig { terminal: TerminalCondition::Penalty { weight_usd_per_soc: 1000.0 }, ..Default::default() };
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
+    let cfg = DpConfig {
+        terminal: TerminalCondition::Penalty {
+            weight_usd_per_soc: 1000.0,
+        },
+        ..Default::default()
+    };
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
     let table = solve(&problem, &cfg).unwrap();
     let plan = table.roll_out(0, 0.8, usize::MAX).unwrap();
     let battery_only = simulate(&model, &demand, &vec![0.0; demand.len()], 0.8, &cfg).unwrap();
-    assert!(plan.total_usd() < 0.95 * battery_only, "dp {} vs battery-only {battery_only}", plan.total_usd());
+    assert!(
+        plan.total_usd() < 0.95 * battery_only,
+        "dp {} vs battery-only {battery_only}",
+        plan.total_usd()
+    );
     // power balance of the reference, SOC stays in the window
     for s in &plan.steps {
         assert!((s.p_bat_w + s.p_sc_w - s.p_demand_w).abs() < 1e-6);
     }
-    assert!(plan.soc_sc.iter().all(|&x| (0.50 - 1e-9..=0.99 + 1e-9).contains(&x)), "SOC_sc left the window");
-    assert!(*plan.soc_sc.last().unwrap() >= 0.8 - 1e-3, "terminal condition not met");
+    assert!(
+        plan.soc_sc
+            .iter()
+            .all(|&x| (0.50 - 1e-9..=0.99 + 1e-9).contains(&x)),
+        "SOC_sc left the window"
+    );
+    assert!(
+        *plan.soc_sc.last().unwrap() >= 0.8 - 1e-3,
+        "terminal condition not met"
+    );
 }
 
 fn check_consistency(cycle: &DriveCycle, plf: f64) {
     let model = BusModel::default();
     let demand = model.vehicle.demand_profile_w(cycle, plf);
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
     let table = solve(&problem, &DpConfig::default()).unwrap();
     for x0 in [0.8, 0.7234, 0.95] {
         let plan = table.roll_out(0, x0, usize::MAX).unwrap();
         let rel = (plan.total_usd() - plan.value_at_start_usd).abs() / plan.value_at_start_usd;
-        assert!(rel < 5e-3, "{}: from {x0}: roll-out {} vs value {} ({rel})", cycle.name(), plan.total_usd(), plan.value_at_start_usd);
+        assert!(
+            rel < 5e-3,
+            "{}: from {x0}: roll-out {} vs value {} ({rel})",
+            cycle.name(),
+            plan.total_usd(),
+            plan.value_at_start_usd
+        );
     }
     // A roll-out from the middle agrees with the table there too.
     let mid = table.steps() / 2;
@@ -154,12 +224,30 @@ fn roll_out_reproduces_the_backward_value() {
 fn refinement(cycle: &DriveCycle) {
     let model = BusModel::default();
     let demand = model.vehicle.demand_profile_w(cycle, 1.0);
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
     let base = DpConfig::default();
-    let coarse = solve(&problem, &base).unwrap().roll_out(0, 0.8, usize::MAX).unwrap().total_usd();
-    let fine = solve(&problem, &base.refined(2)).unwrap().roll_out(0, 0.8, usize::MAX).unwrap().total_usd();
+    let coarse = solve(&problem, &base)
+        .unwrap()
+        .roll_out(0, 0.8, usize::MAX)
+        .unwrap()
+        .total_usd();
+    let fine = solve(&problem, &base.refined(2))
+        .unwrap()
+        .roll_out(0, 0.8, usize::MAX)
+        .unwrap()
+        .total_usd();
     let rel = (coarse - fine).abs() / fine;
-    eprintln!("refinement on {}: default {coarse:.5} USD, 2x finer {fine:.5} USD, {:.3} %", cycle.name(), rel * 100.0);
+    eprintln!(
+        "refinement on {}: default {coarse:.5} USD, 2x finer {fine:.5} USD, {:.3} %",
+        cycle.name(),
+        rel * 100.0
+    );
     assert!(rel < 5e-3, "default {coarse} vs 2x finer {fine}");
 }
 
@@ -176,8 +264,17 @@ fn rule_fit_of_a_dp_trajectory_has_a_positive_slope() {
     let model = BusModel::default();
     let cycle = synthetic(900.0);
     let demand = model.vehicle.demand_profile_w(&cycle, 0.5);
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
-    let plan = solve(&problem, &DpConfig::default()).unwrap().roll_out(0, 0.8, usize::MAX).unwrap();
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
+    let plan = solve(&problem, &DpConfig::default())
+        .unwrap()
+        .roll_out(0, 0.8, usize::MAX)
+        .unwrap();
     let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), 100.0).unwrap();
     assert!(fit.slope > 0.3 && fit.slope < 1.2, "{fit:?}");
     assert!(fit.r2 > 0.5, "{fit:?}");
@@ -187,16 +284,52 @@ fn rule_fit_of_a_dp_trajectory_has_a_positive_slope() {
 fn bad_inputs_are_named() {
     let model = BusModel::default();
     let demand = [1.0, f64::NAN];
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
-    let e = solve(&problem, &DpConfig::default()).unwrap_err().to_string();
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
+    let e = solve(&problem, &DpConfig::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("p_demand_w") && e.contains("step 1"), "{e}");
     let demand = [1.0, 2.0];
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 1.5, q_loss: 2e-5, soc_sc_target: 0.8 };
-    assert!(solve(&problem, &DpConfig::default()).unwrap_err().to_string().contains("soc_bat"));
-    let cfg = DpConfig { grid: DpGrid { control_levels: 200, ..Default::default() }, ..Default::default() };
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
-    assert!(solve(&problem, &cfg).unwrap_err().to_string().contains("control_levels"));
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 1.5,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
+    assert!(solve(&problem, &DpConfig::default())
+        .unwrap_err()
+        .to_string()
+        .contains("soc_bat"));
+    let cfg = DpConfig {
+        grid: DpGrid {
+            control_levels: 200,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
+    assert!(solve(&problem, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("control_levels"));
     let table = solve(&problem, &DpConfig::default()).unwrap();
     assert!(table.roll_out(5, 0.8, 1).is_err());
-    assert!(table.roll_out(0, 0.2, 1).unwrap_err().to_string().contains("soc_sc"));
+    assert!(table
+        .roll_out(0, 0.2, 1)
+        .unwrap_err()
+        .to_string()
+        .contains("soc_sc"));
 }

@@ -2,7 +2,10 @@
 //! part of the paper's experiments from embedded synthetic defaults, or from
 //! real data given by path.
 
+mod bench;
+mod plots;
 mod predictors;
+mod reproduce;
 
 use clap::{Parser, Subcommand};
 
@@ -15,6 +18,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Reproduce the paper's EMS results: Table 4 rules, aging and loading effects, §4.5 comparison.
+    Reproduce(reproduce::ReproduceArgs),
+    /// Time the DP backward pass (default grid and 201 x 201, one thread and all cores).
+    Bench(bench::BenchArgs),
     /// Evaluate the four passenger-load-factor predictors (Table 5, Fig. 19-21).
     Predictors(predictors::PredictorsArgs),
 }
@@ -22,6 +29,8 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Reproduce(args) => reproduce::run(args),
+        Command::Bench(args) => bench::run(args),
         Command::Predictors(args) => predictors::run(args),
     };
     if let Err(err) = result {

@@ -5,7 +5,10 @@ use hess_model::{BusModel, DriveCycle};
 use serde::{Deserialize, Serialize};
 
 use crate::plant::PlantState;
-use crate::strategies::{open_loop_run, plan_full_trip, rule_table, run_strategy, RulePoint, Scenario, SimConfig, SimError, Strategy, StrategyResult};
+use crate::strategies::{
+    open_loop_run, plan_full_trip, rule_table, run_strategy, RulePoint, Scenario, SimConfig,
+    SimError, Strategy, StrategyResult,
+};
 
 /// The cycle a report is about.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -41,7 +44,11 @@ pub struct ComparisonReport {
 impl ComparisonReport {
     /// Settled cost of a strategy relative to the optimal DP, percent.
     pub fn vs_optimal_pct(&self, r: &StrategyResult) -> f64 {
-        let opt = self.results.iter().find(|x| x.strategy == Strategy::OptimalDp).map_or(f64::NAN, |x| x.settled_usd);
+        let opt = self
+            .results
+            .iter()
+            .find(|x| x.strategy == Strategy::OptimalDp)
+            .map_or(f64::NAN, |x| x.settled_usd);
         (r.settled_usd - opt) / opt * 100.0
     }
 }
@@ -69,27 +76,75 @@ fn effect(right: StrategyResult, wrong: StrategyResult) -> EffectReport {
 }
 
 /// §4.2: DP plans at PLF 1.0 and 0.0, both executed at PLF 1.0 (new battery).
-pub fn loading_effect(model: &BusModel, cycle: &DriveCycle, start: PlantState, cfg: &SimConfig) -> Result<EffectReport, SimError> {
+pub fn loading_effect(
+    model: &BusModel,
+    cycle: &DriveCycle,
+    start: PlantState,
+    cfg: &SimConfig,
+) -> Result<EffectReport, SimError> {
     let q = model.cost.aging().q_loss_from_soh(1.0);
     let actual = model.vehicle.demand_profile_w(cycle, 1.0);
     let (_, right) = plan_full_trip(model, &actual, start, q, cfg)?;
-    let (_, wrong) = plan_full_trip(model, &model.vehicle.demand_profile_w(cycle, 0.0), start, q, cfg)?;
+    let (_, wrong) = plan_full_trip(
+        model,
+        &model.vehicle.demand_profile_w(cycle, 0.0),
+        start,
+        q,
+        cfg,
+    )?;
     Ok(effect(
-        open_loop_run(model, &actual, &right.p_sc_w(), start, q, cfg, Strategy::OptimalDp),
-        open_loop_run(model, &actual, &wrong.p_sc_w(), start, q, cfg, Strategy::OptimalDp),
+        open_loop_run(
+            model,
+            &actual,
+            &right.p_sc_w(),
+            start,
+            q,
+            cfg,
+            Strategy::OptimalDp,
+        ),
+        open_loop_run(
+            model,
+            &actual,
+            &wrong.p_sc_w(),
+            start,
+            q,
+            cfg,
+            Strategy::OptimalDp,
+        ),
     ))
 }
 
 /// §4.1: DP plans at SOH 100 % and 0 % (PLF 1.0), both executed at SOH 100 %.
-pub fn aging_effect(model: &BusModel, cycle: &DriveCycle, start: PlantState, cfg: &SimConfig) -> Result<EffectReport, SimError> {
+pub fn aging_effect(
+    model: &BusModel,
+    cycle: &DriveCycle,
+    start: PlantState,
+    cfg: &SimConfig,
+) -> Result<EffectReport, SimError> {
     let fresh = model.cost.aging().q_loss_from_soh(1.0);
     let eol = model.cost.aging().q_loss_from_soh(0.0);
     let actual = model.vehicle.demand_profile_w(cycle, 1.0);
     let (_, right) = plan_full_trip(model, &actual, start, fresh, cfg)?;
     let (_, wrong) = plan_full_trip(model, &actual, start, eol, cfg)?;
     Ok(effect(
-        open_loop_run(model, &actual, &right.p_sc_w(), start, fresh, cfg, Strategy::OptimalDp),
-        open_loop_run(model, &actual, &wrong.p_sc_w(), start, fresh, cfg, Strategy::OptimalDp),
+        open_loop_run(
+            model,
+            &actual,
+            &right.p_sc_w(),
+            start,
+            fresh,
+            cfg,
+            Strategy::OptimalDp,
+        ),
+        open_loop_run(
+            model,
+            &actual,
+            &wrong.p_sc_w(),
+            start,
+            fresh,
+            cfg,
+            Strategy::OptimalDp,
+        ),
     ))
 }
 
@@ -117,10 +172,18 @@ pub fn reproduce(
             progress(&format!("comparison PLF {t:.2}/{p:.2}: {}", s.name()));
             results.push(run_strategy(s, model, &scenario, cfg)?);
         }
-        comparison.push(ComparisonReport { true_plf: t, predicted_plf: p, results });
+        comparison.push(ComparisonReport {
+            true_plf: t,
+            predicted_plf: p,
+            results,
+        });
     }
     Ok(ReproduceReport {
-        cycle: CycleSummary { name: cycle.name().to_string(), steps: cycle.steps(), distance_m: cycle.distance_m() },
+        cycle: CycleSummary {
+            name: cycle.name().to_string(),
+            steps: cycle.steps(),
+            distance_m: cycle.distance_m(),
+        },
         rules,
         loading_effect,
         aging_effect,

@@ -22,6 +22,6 @@ mod strategies;
 
 pub use plant::{Plant, PlantState, StepRecord, TimeSeries};
 pub use strategies::{
-    nominal_rule, open_loop_run, plan_full_trip, rule_table, run_strategy, settle, PlanningMode, RulePoint, Scenario, SimConfig,
-    SimError, Strategy, StrategyResult,
+    nominal_rule, open_loop_run, plan_full_trip, rule_table, run_strategy, settle, PlanningMode,
+    RulePoint, Scenario, SimConfig, SimError, Strategy, StrategyResult,
 };

@@ -66,11 +66,21 @@ impl Plant {
     /// A plant at `state` with a battery of capacity loss `q_loss` (fraction).
     pub fn new(model: BusModel, state: PlantState, q_loss: f64, dt_s: f64) -> Self {
         let age_factor = model.cost.aging().age_factor(q_loss);
-        let series = TimeSeries { soc_bat: vec![state.soc_bat], soc_sc: vec![state.soc_sc], ..Default::default() };
+        let series = TimeSeries {
+            soc_bat: vec![state.soc_bat],
+            soc_sc: vec![state.soc_sc],
+            ..Default::default()
+        };
         // Every strategy gets the same usable supercapacitor window: the physical
         // floor (50 %) and the DP's planning ceiling (99 %). Letting a controller
         // use 99-100 % that the DP may not would compare unequal stores.
-        let sc_hard_window = (model.supercap.params().soc_min, model.sc_soft_window().1.min(model.supercap.params().soc_max));
+        let sc_hard_window = (
+            model.supercap.params().soc_min,
+            model
+                .sc_soft_window()
+                .1
+                .min(model.supercap.params().soc_max),
+        );
         Self {
             model,
             state,
@@ -122,10 +132,22 @@ impl Plant {
     /// Hard power limits for the next step: the battery's current limits at its
     /// SOC, and the supercapacitor's current limit and hard window.
     pub fn limits(&self) -> PowerLimits {
-        let (bmin, bmax) = self.model.battery.operating_point(self.state.soc_bat).power_limits_w();
+        let (bmin, bmax) = self
+            .model
+            .battery
+            .operating_point(self.state.soc_bat)
+            .power_limits_w();
         let (lo, hi) = self.sc_hard_window;
-        let (smin, smax) = self.model.supercap.power_limits_w(self.state.soc_sc, self.dt_s, lo, hi);
-        PowerLimits { p_bat_min_w: bmin, p_bat_max_w: bmax, p_sc_min_w: smin, p_sc_max_w: smax }
+        let (smin, smax) = self
+            .model
+            .supercap
+            .power_limits_w(self.state.soc_sc, self.dt_s, lo, hi);
+        PowerLimits {
+            p_bat_min_w: bmin,
+            p_bat_max_w: bmax,
+            p_sc_min_w: smin,
+            p_sc_max_w: smax,
+        }
     }
 
     /// Applies one step's split. The commanded powers must lie within
@@ -176,6 +198,13 @@ impl Plant {
         s.soc_bat.push(soc_bat);
         s.soc_sc.push(soc_sc);
         s.cumulative_cost_usd.push(self.total.total_usd());
-        StepRecord { p_demand_w, p_bat_w: p_bat, p_sc_w: p_sc, p_unserved_w: unserved, i_bat_a: i_bat, cost }
+        StepRecord {
+            p_demand_w,
+            p_bat_w: p_bat,
+            p_sc_w: p_sc,
+            p_unserved_w: unserved,
+            i_bat_a: i_bat,
+            cost,
+        }
     }
 }

@@ -17,7 +17,9 @@ pub enum SimError {
     Dp(#[from] DpError),
     #[error("onboard controller: {0}")]
     Controller(String),
-    #[error("rule extraction: the nominal DP trajectory has a constant demand, no rule can be fitted")]
+    #[error(
+        "rule extraction: the nominal DP trajectory has a constant demand, no rule can be fitted"
+    )]
     NoRule,
 }
 
@@ -39,7 +41,16 @@ pub struct Scenario {
 impl Scenario {
     /// A trip on `cycle` with SPEC.md's start state (SOC_bat 0.60, SOC_sc 0.80) and a new battery.
     pub fn new(cycle: DriveCycle, true_plf: f64, predicted_plf: f64) -> Self {
-        Self { cycle, true_plf, predicted_plf, soh: 1.0, start: PlantState { soc_bat: 0.60, soc_sc: 0.80 } }
+        Self {
+            cycle,
+            true_plf,
+            predicted_plf,
+            soh: 1.0,
+            start: PlantState {
+                soc_bat: 0.60,
+                soc_sc: 0.80,
+            },
+        }
     }
 
     fn validate(&self) -> Result<(), SimError> {
@@ -47,7 +58,10 @@ impl Scenario {
             if v.is_finite() && (0.0..=1.0).contains(&v) {
                 Ok(())
             } else {
-                Err(SimError::BadScenario { field, reason: format!("{v} must be a fraction in [0, 1]") })
+                Err(SimError::BadScenario {
+                    field,
+                    reason: format!("{v} must be a fraction in [0, 1]"),
+                })
             }
         };
         frac("true_plf", self.true_plf)?;
@@ -123,7 +137,12 @@ pub enum Strategy {
 
 impl Strategy {
     /// All four, in the order the reports print them.
-    pub const ALL: [Strategy; 4] = [Strategy::Proposed, Strategy::RuleBased, Strategy::OptimalDp, Strategy::BatteryOnly];
+    pub const ALL: [Strategy; 4] = [
+        Strategy::Proposed,
+        Strategy::RuleBased,
+        Strategy::OptimalDp,
+        Strategy::BatteryOnly,
+    ];
 
     /// The name used in reports and JSON.
     pub fn name(self) -> &'static str {
@@ -166,7 +185,14 @@ pub struct StrategyResult {
 }
 
 impl StrategyResult {
-    fn from_plant(strategy: Strategy, plant: &Plant, target_soc_sc: f64, cfg: &SimConfig, plans: usize, rule: Option<Rule>) -> Self {
+    fn from_plant(
+        strategy: Strategy,
+        plant: &Plant,
+        target_soc_sc: f64,
+        cfg: &SimConfig,
+        plans: usize,
+        rule: Option<Rule>,
+    ) -> Self {
         let settlement = settle(plant, target_soc_sc, cfg.settle_power_w);
         let raw = plant.total();
         let s = plant.series();
@@ -206,7 +232,11 @@ pub fn settle(plant: &Plant, target: f64, power_w: f64) -> StageCost {
         // Power that would close the gap exactly in one step, capped at `power_w`.
         let i_exact = -gap / (sc.soc_per_coulomb() * 1.0);
         let p_exact = sc.power_w(x, i_exact);
-        let p_sc = if p_exact.abs() <= power_w { p_exact } else { power_w.copysign(p_exact) };
+        let p_sc = if p_exact.abs() <= power_w {
+            p_exact
+        } else {
+            power_w.copysign(p_exact)
+        };
         let before = x;
         p.step(0.0, -p_sc, p_sc);
         if (p.state().soc_sc - before).abs() < 1e-15 {
@@ -222,8 +252,20 @@ pub fn settle(plant: &Plant, target: f64, power_w: f64) -> StageCost {
 }
 
 /// Solves a full-trip DP on `demand` from `start` and rolls it out.
-pub fn plan_full_trip(model: &BusModel, demand: &[f64], start: PlantState, q_loss: f64, cfg: &SimConfig) -> Result<(ValueTable, Plan), SimError> {
-    let problem = DpProblem { model, p_demand_w: demand, soc_bat: start.soc_bat, q_loss, soc_sc_target: start.soc_sc };
+pub fn plan_full_trip(
+    model: &BusModel,
+    demand: &[f64],
+    start: PlantState,
+    q_loss: f64,
+    cfg: &SimConfig,
+) -> Result<(ValueTable, Plan), SimError> {
+    let problem = DpProblem {
+        model,
+        p_demand_w: demand,
+        soc_bat: start.soc_bat,
+        q_loss,
+        soc_sc_target: start.soc_sc,
+    };
     let table = solve(&problem, &cfg.dp)?;
     let plan = table.roll_out(0, start.soc_sc, usize::MAX)?;
     Ok((table, plan))
@@ -258,12 +300,22 @@ pub fn open_loop_run(
 
 /// The fixed rule of the pure rule-based strategy: fitted to a full-trip DP on
 /// the route at the nominal PLF.
-pub fn nominal_rule(model: &BusModel, scenario: &Scenario, cfg: &SimConfig) -> Result<Rule, SimError> {
+pub fn nominal_rule(
+    model: &BusModel,
+    scenario: &Scenario,
+    cfg: &SimConfig,
+) -> Result<Rule, SimError> {
     let q_loss = model.cost.aging().q_loss_from_soh(scenario.soh);
-    let demand = model.vehicle.demand_profile_w(&scenario.cycle, cfg.nominal_plf);
+    let demand = model
+        .vehicle
+        .demand_profile_w(&scenario.cycle, cfg.nominal_plf);
     let (_, plan) = plan_full_trip(model, &demand, scenario.start, q_loss, cfg)?;
-    let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w).ok_or(SimError::NoRule)?;
-    Ok(Rule { slope: fit.slope, intercept_w: fit.intercept_w })
+    let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w)
+        .ok_or(SimError::NoRule)?;
+    Ok(Rule {
+        slope: fit.slope,
+        intercept_w: fit.intercept_w,
+    })
 }
 
 /// A rule of Table 4.
@@ -280,29 +332,51 @@ pub struct RulePoint {
 }
 
 /// Table 4: the rule fitted to a full-trip DP on `cycle` at each PLF.
-pub fn rule_table(model: &BusModel, cycle: &DriveCycle, plfs: &[f64], start: PlantState, cfg: &SimConfig) -> Result<Vec<RulePoint>, SimError> {
+pub fn rule_table(
+    model: &BusModel,
+    cycle: &DriveCycle,
+    plfs: &[f64],
+    start: PlantState,
+    cfg: &SimConfig,
+) -> Result<Vec<RulePoint>, SimError> {
     let q_loss = model.cost.aging().q_loss_from_soh(1.0);
     plfs.iter()
         .map(|&plf| {
             let demand = model.vehicle.demand_profile_w(cycle, plf);
             let (_, plan) = plan_full_trip(model, &demand, start, q_loss, cfg)?;
-            let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w).ok_or(SimError::NoRule)?;
-            Ok(RulePoint { plf, slope: fit.slope, intercept_w: fit.intercept_w, r2: fit.r2 })
+            let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w)
+                .ok_or(SimError::NoRule)?;
+            Ok(RulePoint {
+                plf,
+                slope: fit.slope,
+                intercept_w: fit.intercept_w,
+                r2: fit.r2,
+            })
         })
         .collect()
 }
 
 /// Runs one strategy on a trip in closed loop.
-pub fn run_strategy(strategy: Strategy, model: &BusModel, scenario: &Scenario, cfg: &SimConfig) -> Result<StrategyResult, SimError> {
+pub fn run_strategy(
+    strategy: Strategy,
+    model: &BusModel,
+    scenario: &Scenario,
+    cfg: &SimConfig,
+) -> Result<StrategyResult, SimError> {
     scenario.validate()?;
     if cfg.replan_s == 0 || cfg.horizon_s == 0 || cfg.replan_s > cfg.horizon_s {
         return Err(SimError::BadScenario {
             field: "replan_s/horizon_s",
-            reason: format!("need 0 < replan_s <= horizon_s, got {} and {}", cfg.replan_s, cfg.horizon_s),
+            reason: format!(
+                "need 0 < replan_s <= horizon_s, got {} and {}",
+                cfg.replan_s, cfg.horizon_s
+            ),
         });
     }
     let q_loss = model.cost.aging().q_loss_from_soh(scenario.soh);
-    let actual = model.vehicle.demand_profile_w(&scenario.cycle, scenario.true_plf);
+    let actual = model
+        .vehicle
+        .demand_profile_w(&scenario.cycle, scenario.true_plf);
     let n = actual.len();
     let target = scenario.start.soc_sc;
     let mut plant = Plant::new(model.clone(), scenario.start, q_loss, cfg.dp.dt_s);
@@ -311,7 +385,9 @@ pub fn run_strategy(strategy: Strategy, model: &BusModel, scenario: &Scenario, c
             for &d in &actual {
                 apply_sc_power(&mut plant, d, 0.0);
             }
-            Ok(StrategyResult::from_plant(strategy, &plant, target, cfg, 0, None))
+            Ok(StrategyResult::from_plant(
+                strategy, &plant, target, cfg, 0, None,
+            ))
         }
         Strategy::OptimalDp => {
             let (table, _) = plan_full_trip(model, &actual, scenario.start, q_loss, cfg)?;
@@ -321,7 +397,9 @@ pub fn run_strategy(strategy: Strategy, model: &BusModel, scenario: &Scenario, c
                 let first = table.roll_out(k, x, 1)?;
                 apply_sc_power(&mut plant, d, first.steps[0].p_sc_w);
             }
-            Ok(StrategyResult::from_plant(strategy, &plant, target, cfg, 1, None))
+            Ok(StrategyResult::from_plant(
+                strategy, &plant, target, cfg, 1, None,
+            ))
         }
         Strategy::RuleBased => {
             let rule = nominal_rule(model, scenario, cfg)?;
@@ -330,21 +408,37 @@ pub fn run_strategy(strategy: Strategy, model: &BusModel, scenario: &Scenario, c
                 let split = pure_rule(d, rule, plant.state().soc_sc, &cfg.controller, &lim);
                 plant.step(d, split.p_bat_w, split.p_sc_w);
             }
-            Ok(StrategyResult::from_plant(strategy, &plant, target, cfg, 0, Some(rule)))
+            Ok(StrategyResult::from_plant(
+                strategy,
+                &plant,
+                target,
+                cfg,
+                0,
+                Some(rule),
+            ))
         }
         Strategy::Proposed => {
-            let predicted = model.vehicle.demand_profile_w(&scenario.cycle, scenario.predicted_plf);
+            let predicted = model
+                .vehicle
+                .demand_profile_w(&scenario.cycle, scenario.predicted_plf);
             let shared = match cfg.planning {
-                PlanningMode::SharedTable => Some(plan_full_trip(model, &predicted, scenario.start, q_loss, cfg)?.0),
+                PlanningMode::SharedTable => {
+                    Some(plan_full_trip(model, &predicted, scenario.start, q_loss, cfg)?.0)
+                }
                 PlanningMode::Receding => None,
             };
-            let mut ctrl = OnboardController::new(cfg.controller.clone()).map_err(|e| SimError::Controller(e.to_string()))?;
+            let mut ctrl = OnboardController::new(cfg.controller.clone())
+                .map_err(|e| SimError::Controller(e.to_string()))?;
             let mut plans = 0;
             for k in 0..n {
                 if k % cfg.replan_s == 0 {
                     let state = plant.state();
                     let plan = match &shared {
-                        Some(table) => table.roll_out(k, state.soc_sc.max(table.soc_grid()[0]), cfg.horizon_s)?,
+                        Some(table) => table.roll_out(
+                            k,
+                            state.soc_sc.max(table.soc_grid()[0]),
+                            cfg.horizon_s,
+                        )?,
                         None => {
                             let end = (k + cfg.horizon_s).min(n);
                             let problem = DpProblem {
@@ -355,12 +449,19 @@ pub fn run_strategy(strategy: Strategy, model: &BusModel, scenario: &Scenario, c
                                 soc_sc_target: target,
                             };
                             let table = solve(&problem, &cfg.dp)?;
-                            table.roll_out(0, state.soc_sc.max(table.soc_grid()[0]), cfg.horizon_s)?
+                            table.roll_out(
+                                0,
+                                state.soc_sc.max(table.soc_grid()[0]),
+                                cfg.horizon_s,
+                            )?
                         }
                     };
                     plans += 1;
                     let rule = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w)
-                        .map(|f| Rule { slope: f.slope, intercept_w: f.intercept_w })
+                        .map(|f| Rule {
+                            slope: f.slope,
+                            intercept_w: f.intercept_w,
+                        })
                         .unwrap_or_else(|| ctrl.last_rule());
                     let reference = Reference {
                         start_s: k as f64,
@@ -371,14 +472,22 @@ pub fn run_strategy(strategy: Strategy, model: &BusModel, scenario: &Scenario, c
                         p_sc_ref_w: plan.p_sc_w(),
                         rule,
                     };
-                    ctrl.install_reference(reference).map_err(|e| SimError::Controller(e.to_string()))?;
+                    ctrl.install_reference(reference)
+                        .map_err(|e| SimError::Controller(e.to_string()))?;
                 }
                 let lim = plant.limits();
-                let split = ctrl.step(k as f64 * cfg.dp.dt_s, actual[k], plant.state().soc_sc, &lim);
+                let split = ctrl.step(
+                    k as f64 * cfg.dp.dt_s,
+                    actual[k],
+                    plant.state().soc_sc,
+                    &lim,
+                );
                 plant.step(actual[k], split.p_bat_w, split.p_sc_w);
             }
             let rule = Some(ctrl.last_rule());
-            Ok(StrategyResult::from_plant(strategy, &plant, target, cfg, plans, rule))
+            Ok(StrategyResult::from_plant(
+                strategy, &plant, target, cfg, plans, rule,
+            ))
         }
     }
 }

@@ -56,9 +56,18 @@ fn proposed_is_near_optimal_and_beats_the_fixed_rule_on_the_china_cycle() {
     };
     for (t, pr) in [(0.92, 0.98), (0.32, 0.24)] {
         let [proposed, rule, optimal, battery] = compare(&cycle, t, pr);
-        assert!(optimal <= battery && optimal <= rule, "optimal DP must be the cheapest");
-        assert!((proposed - optimal) / optimal < 0.01, "proposed {proposed} vs optimal {optimal}");
-        assert!(rule > proposed, "rule-based {rule} should cost more than proposed {proposed}");
+        assert!(
+            optimal <= battery && optimal <= rule,
+            "optimal DP must be the cheapest"
+        );
+        assert!(
+            (proposed - optimal) / optimal < 0.01,
+            "proposed {proposed} vs optimal {optimal}"
+        );
+        assert!(
+            rule > proposed,
+            "rule-based {rule} should cost more than proposed {proposed}"
+        );
     }
 }
 
@@ -72,9 +81,15 @@ fn dp_is_never_beaten_by_battery_only_or_the_fixed_rule_on_real_cycles() {
         let model = BusModel::default();
         let cfg = SimConfig::default();
         let sc = Scenario::new(cycle, 0.8, 0.8);
-        let opt = run_strategy(Strategy::OptimalDp, &model, &sc, &cfg).unwrap().settled_usd;
-        let bat = run_strategy(Strategy::BatteryOnly, &model, &sc, &cfg).unwrap().settled_usd;
-        let rule = run_strategy(Strategy::RuleBased, &model, &sc, &cfg).unwrap().settled_usd;
+        let opt = run_strategy(Strategy::OptimalDp, &model, &sc, &cfg)
+            .unwrap()
+            .settled_usd;
+        let bat = run_strategy(Strategy::BatteryOnly, &model, &sc, &cfg)
+            .unwrap()
+            .settled_usd;
+        let rule = run_strategy(Strategy::RuleBased, &model, &sc, &cfg)
+            .unwrap()
+            .settled_usd;
         eprintln!("{name}: optimal {opt:.4} rule {rule:.4} battery-only {bat:.4}");
         assert!(opt <= bat, "{name}: optimal {opt} > battery-only {bat}");
         assert!(opt <= rule, "{name}: optimal {opt} > rule-based {rule}");
@@ -89,7 +104,10 @@ fn onboard_control_keeps_the_supercapacitor_in_its_window_on_every_cycle() {
     }
     let model = BusModel::default();
     // The shared-table planner keeps this test fast: one DP per trip.
-    let cfg = SimConfig { planning: PlanningMode::SharedTable, ..Default::default() };
+    let cfg = SimConfig {
+        planning: PlanningMode::SharedTable,
+        ..Default::default()
+    };
     for cycle in &cycles {
         for plf in [0.0, 0.5, 1.0] {
             // The cloud's prediction is off by 0.3 the wrong way, to stress the correction.
@@ -107,7 +125,10 @@ fn onboard_control_keeps_the_supercapacitor_in_its_window_on_every_cycle() {
                 );
                 for k in 0..r.series.p_bat_w.len() {
                     let sum = r.series.p_bat_w[k] + r.series.p_sc_w[k];
-                    assert!((sum - r.series.p_demand_w[k]).abs() <= 1e-6 * r.series.p_demand_w[k].abs().max(1.0));
+                    assert!(
+                        (sum - r.series.p_demand_w[k]).abs()
+                            <= 1e-6 * r.series.p_demand_w[k].abs().max(1.0)
+                    );
                 }
                 assert!(r.unserved_j < 1e-3, "unserved {} J", r.unserved_j);
             }
@@ -117,24 +138,42 @@ fn onboard_control_keeps_the_supercapacitor_in_its_window_on_every_cycle() {
 
 #[test]
 fn shared_table_and_receding_planning_agree_within_one_percent() {
-    let cycle = load("china_bus_cycle.csv").unwrap_or_else(|| DriveCycle::synthetic(&SyntheticCycleParams::default()).unwrap());
+    let cycle = load("china_bus_cycle.csv")
+        .unwrap_or_else(|| DriveCycle::synthetic(&SyntheticCycleParams::default()).unwrap());
     let model = BusModel::default();
     let sc = Scenario::new(cycle, 0.92, 0.98);
-    let rec = run_strategy(Strategy::Proposed, &model, &sc, &SimConfig::default()).unwrap().settled_usd;
-    let shared = run_strategy(Strategy::Proposed, &model, &sc, &SimConfig { planning: PlanningMode::SharedTable, ..Default::default() })
+    let rec = run_strategy(Strategy::Proposed, &model, &sc, &SimConfig::default())
         .unwrap()
         .settled_usd;
-    assert!((rec - shared).abs() / rec < 0.01, "receding {rec} vs shared {shared}");
+    let shared = run_strategy(
+        Strategy::Proposed,
+        &model,
+        &sc,
+        &SimConfig {
+            planning: PlanningMode::SharedTable,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+    .settled_usd;
+    assert!(
+        (rec - shared).abs() / rec < 0.01,
+        "receding {rec} vs shared {shared}"
+    );
 }
 
 #[test]
 fn paper_effects_hold_on_the_china_cycle() {
-    let cycle = load("china_bus_cycle.csv").unwrap_or_else(|| DriveCycle::synthetic(&SyntheticCycleParams::default()).unwrap());
+    let cycle = load("china_bus_cycle.csv")
+        .unwrap_or_else(|| DriveCycle::synthetic(&SyntheticCycleParams::default()).unwrap());
     let model = BusModel::default();
     let cfg = SimConfig::default();
     let report = ems_sim::experiments::reproduce(&model, &cycle, &[], &cfg, &|_| {}).unwrap();
     eprintln!("rules: {:?}", report.rules);
-    eprintln!("loading +{:.2} %, aging +{:.2} %", report.loading_effect.extra_cost_pct, report.aging_effect.extra_cost_pct);
+    eprintln!(
+        "loading +{:.2} %, aging +{:.2} %",
+        report.loading_effect.extra_cost_pct, report.aging_effect.extra_cost_pct
+    );
     // Table 4's trend: slope falls and intercept grows more negative as PLF rises.
     let first = report.rules.first().unwrap();
     let last = report.rules.last().unwrap();

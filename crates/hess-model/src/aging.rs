@@ -44,7 +44,8 @@ impl AgingModel {
     /// Capacity loss (fraction) after `ah` ampere-hours of cell throughput at a
     /// constant C-rate, eq. (6).
     pub fn q_loss_after(&self, c_rate: f64, ah: f64) -> f64 {
-        (self.prefactor_pow * (-self.activation + self.c_rate_coef * c_rate).exp()).powf(self.exponent)
+        (self.prefactor_pow * (-self.activation + self.c_rate_coef * c_rate).exp())
+            .powf(self.exponent)
             * ah.powf(self.exponent)
     }
 
@@ -58,7 +59,13 @@ impl AgingModel {
     /// (either sign: charging ages the cell too), eq. (7). `age_factor` from
     /// [`Self::age_factor`]; `cell_capacity_ah` turns current into C-rate.
     #[inline]
-    pub fn delta_q_loss(&self, cell_current_a: f64, cell_capacity_ah: f64, age_factor: f64, dt_s: f64) -> f64 {
+    pub fn delta_q_loss(
+        &self,
+        cell_current_a: f64,
+        cell_capacity_ah: f64,
+        age_factor: f64,
+        dt_s: f64,
+    ) -> f64 {
         let i = cell_current_a.abs();
         let c_rate = i / cell_capacity_ah;
         self.exponent

@@ -58,15 +58,23 @@ impl BatteryOperatingPoint {
         let p = |i: f64, r: f64| self.ocv_v * i - r * i * i;
         // Discharge power rises with current up to OCV/(2R), far above the limit here,
         // but cap at the vertex to stay correct for any pack.
-        let i_dch = self.max_discharge_current_a.min(self.ocv_v / (2.0 * self.r_discharge_ohm));
-        (p(-self.max_charge_current_a, self.r_charge_ohm), p(i_dch, self.r_discharge_ohm))
+        let i_dch = self
+            .max_discharge_current_a
+            .min(self.ocv_v / (2.0 * self.r_discharge_ohm));
+        (
+            p(-self.max_charge_current_a, self.r_charge_ohm),
+            p(i_dch, self.r_discharge_ohm),
+        )
     }
 }
 
 impl BatteryPack {
     /// Builds a pack from validated parameters.
     pub fn new(params: BatteryParams) -> Result<Self, ParamError> {
-        let full = crate::HessParams { battery: params.clone(), ..Default::default() };
+        let full = crate::HessParams {
+            battery: params.clone(),
+            ..Default::default()
+        };
         full.validate()?;
         let r_scale = params.cells_series as f64 / params.strings_parallel as f64;
         Ok(Self { params, r_scale })
@@ -89,7 +97,11 @@ impl BatteryPack {
 
     /// Pack resistance at `soc` for a discharging (`true`) or charging current, Ω.
     pub fn resistance_ohm(&self, soc: f64, discharging: bool) -> f64 {
-        let t = if discharging { &self.params.cell_r_discharge_ohm } else { &self.params.cell_r_charge_ohm };
+        let t = if discharging {
+            &self.params.cell_r_discharge_ohm
+        } else {
+            &self.params.cell_r_charge_ohm
+        };
         self.r_scale * t.eval(soc)
     }
 
@@ -162,9 +174,15 @@ mod tests {
     #[test]
     fn current_limits_are_typed_errors() {
         // 1 C charge = 420 A pack ≈ 300 kW: 400 kW charging exceeds it.
-        assert!(matches!(pack().current_a(0.6, -400_000.0), Err(Infeasible::CurrentLimit { .. })));
+        assert!(matches!(
+            pack().current_a(0.6, -400_000.0),
+            Err(Infeasible::CurrentLimit { .. })
+        ));
         // 3 C discharge = 1260 A pack: 716.751*1260 - 0.06851*1260² ≈ 794.3 kW; 850 kW exceeds it.
-        assert!(matches!(pack().current_a(0.6, 850_000.0), Err(Infeasible::CurrentLimit { .. })));
+        assert!(matches!(
+            pack().current_a(0.6, 850_000.0),
+            Err(Infeasible::CurrentLimit { .. })
+        ));
         let (lo, hi) = pack().operating_point(0.6).power_limits_w();
         // lo = 716.751*(-420) - 0.07378*420² = -301035.42 - 13014.79 = -314050.21
         assert!((lo + 314_050.21).abs() < 0.01, "{lo}");

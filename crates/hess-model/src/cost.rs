@@ -56,7 +56,12 @@ pub struct CostModel {
 
 impl CostModel {
     /// `pack_capacity_ah`, `cell_capacity_ah` and `strings_parallel` come from the battery.
-    pub fn new(params: CostParams, pack_capacity_ah: f64, cell_capacity_ah: f64, strings_parallel: u32) -> Self {
+    pub fn new(
+        params: CostParams,
+        pack_capacity_ah: f64,
+        cell_capacity_ah: f64,
+        strings_parallel: u32,
+    ) -> Self {
         Self {
             aging: AgingModel::new(&params),
             usd_per_q_loss: params.battery_price_usd_per_ah * pack_capacity_ah,
@@ -82,7 +87,10 @@ impl CostModel {
     #[inline]
     pub fn aging_usd(&self, i_bat_a: f64, age_factor: f64, dt_s: f64) -> f64 {
         let i_cell = i_bat_a / self.strings_parallel;
-        self.usd_per_q_loss * self.aging.delta_q_loss(i_cell, self.cell_capacity_ah, age_factor, dt_s)
+        self.usd_per_q_loss
+            * self
+                .aging
+                .delta_q_loss(i_cell, self.cell_capacity_ah, age_factor, dt_s)
     }
 
     /// Cost of energy dissipated in a resistance, USD: `I²·R·dt` priced (eq. 28).
@@ -126,8 +134,10 @@ impl CostModel {
     ) -> StageCost {
         StageCost {
             aging_usd: self.aging_usd(i_bat_a, age_factor, dt_s),
-            electric_usd: self.loss_usd(i_bat_a, r_bat_ohm, dt_s) + self.loss_usd(i_sc_a, r_sc_ohm, dt_s),
-            penalty_usd: self.sc_penalty_usd(soc_sc_next, sc_window) + self.bat_penalty_usd(soc_bat_next, bat_window),
+            electric_usd: self.loss_usd(i_bat_a, r_bat_ohm, dt_s)
+                + self.loss_usd(i_sc_a, r_sc_ohm, dt_s),
+            penalty_usd: self.sc_penalty_usd(soc_sc_next, sc_window)
+                + self.bat_penalty_usd(soc_bat_next, bat_window),
         }
     }
 }
@@ -174,8 +184,21 @@ mod tests {
     fn stage_sums_its_parts() {
         let m = model();
         let af = m.aging().age_factor(2e-5);
-        let s = m.stage(100.0, 0.07, -50.0, 0.02, af, 1.0, 0.6, (0.5, 0.99), 0.6, (0.1, 0.9));
-        let expect = m.aging_usd(100.0, af, 1.0) + m.loss_usd(100.0, 0.07, 1.0) + m.loss_usd(-50.0, 0.02, 1.0);
+        let s = m.stage(
+            100.0,
+            0.07,
+            -50.0,
+            0.02,
+            af,
+            1.0,
+            0.6,
+            (0.5, 0.99),
+            0.6,
+            (0.1, 0.9),
+        );
+        let expect = m.aging_usd(100.0, af, 1.0)
+            + m.loss_usd(100.0, 0.07, 1.0)
+            + m.loss_usd(-50.0, 0.02, 1.0);
         assert!((s.total_usd() - expect).abs() < 1e-15);
         assert_eq!(s.penalty_usd, 0.0);
     }

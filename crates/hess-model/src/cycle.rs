@@ -36,9 +36,15 @@ impl DriveCycle {
     }
 
     /// A cycle from 1 Hz speeds and grades.
-    pub fn new(name: impl Into<String>, speed_mps: Vec<f64>, grade_rad: Vec<f64>) -> Result<Self, CycleError> {
+    pub fn new(
+        name: impl Into<String>,
+        speed_mps: Vec<f64>,
+        grade_rad: Vec<f64>,
+    ) -> Result<Self, CycleError> {
         if speed_mps.len() < 2 {
-            return Err(CycleError::TooFewRows { rows: speed_mps.len() });
+            return Err(CycleError::TooFewRows {
+                rows: speed_mps.len(),
+            });
         }
         if grade_rad.len() != speed_mps.len() {
             return Err(CycleError::BadParameter {
@@ -48,20 +54,36 @@ impl DriveCycle {
         }
         for (k, (&v, &g)) in speed_mps.iter().zip(&grade_rad).enumerate() {
             if !v.is_finite() || v < 0.0 {
-                return Err(CycleError::BadParameter { field: "speed_mps", reason: format!("sample {k} is {v}: must be finite and >= 0") });
+                return Err(CycleError::BadParameter {
+                    field: "speed_mps",
+                    reason: format!("sample {k} is {v}: must be finite and >= 0"),
+                });
             }
             if !g.is_finite() || g.abs() >= std::f64::consts::FRAC_PI_2 {
-                return Err(CycleError::BadParameter { field: "grade_rad", reason: format!("sample {k} is {g}: must be finite, |grade| < pi/2") });
+                return Err(CycleError::BadParameter {
+                    field: "grade_rad",
+                    reason: format!("sample {k} is {g}: must be finite, |grade| < pi/2"),
+                });
             }
         }
-        Ok(Self { name: name.into(), dt_s: 1.0, speed_mps, grade_rad })
+        Ok(Self {
+            name: name.into(),
+            dt_s: 1.0,
+            speed_mps,
+            grade_rad,
+        })
     }
 
     /// Reads a CSV file `time_s,speed_mps[,grade_rad]`.
     pub fn load_csv(path: &std::path::Path) -> Result<Self, CycleError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| CycleError::Io { path: path.display().to_string(), reason: e.to_string() })?;
-        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "cycle".into());
+        let text = std::fs::read_to_string(path).map_err(|e| CycleError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "cycle".into());
         Self::parse_csv(name, &text)
     }
 
@@ -70,12 +92,20 @@ impl DriveCycle {
     /// step is not 1 s is resampled to 1 Hz by linear interpolation, starting
     /// at its first time stamp.
     pub fn parse_csv(name: impl Into<String>, text: &str) -> Result<Self, CycleError> {
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty());
         let (_, header) = lines.next().ok_or(CycleError::TooFewRows { rows: 0 })?;
-        let cols: Vec<&str> = header.split(',').map(|c| c.trim().trim_start_matches('\u{feff}')).collect();
+        let cols: Vec<&str> = header
+            .split(',')
+            .map(|c| c.trim().trim_start_matches('\u{feff}'))
+            .collect();
         let find = |c: &'static str| cols.iter().position(|h| *h == c);
         let t_col = find("time_s").ok_or(CycleError::MissingColumn { column: "time_s" })?;
-        let v_col = find("speed_mps").ok_or(CycleError::MissingColumn { column: "speed_mps" })?;
+        let v_col = find("speed_mps").ok_or(CycleError::MissingColumn {
+            column: "speed_mps",
+        })?;
         let g_col = find("grade_rad");
         let (mut t, mut v, mut g) = (Vec::new(), Vec::new(), Vec::new());
         for (idx, line) in lines {
@@ -84,10 +114,16 @@ impl DriveCycle {
             let get = |col: usize, what: &str| -> Result<f64, CycleError> {
                 let raw = fields.get(col).ok_or_else(|| CycleError::BadLine {
                     line: lineno,
-                    reason: format!("missing {what} (expected {} columns, found {})", cols.len(), fields.len()),
+                    reason: format!(
+                        "missing {what} (expected {} columns, found {})",
+                        cols.len(),
+                        fields.len()
+                    ),
                 })?;
-                raw.parse::<f64>()
-                    .map_err(|_| CycleError::BadLine { line: lineno, reason: format!("{what} `{raw}` is not a number") })
+                raw.parse::<f64>().map_err(|_| CycleError::BadLine {
+                    line: lineno,
+                    reason: format!("{what} `{raw}` is not a number"),
+                })
             };
             let ti = get(t_col, "time_s")?;
             let vi = get(v_col, "speed_mps")?;
@@ -96,13 +132,22 @@ impl DriveCycle {
                 None => 0.0,
             };
             if !ti.is_finite() {
-                return Err(CycleError::BadLine { line: lineno, reason: format!("time_s {ti} is not finite") });
+                return Err(CycleError::BadLine {
+                    line: lineno,
+                    reason: format!("time_s {ti} is not finite"),
+                });
             }
             if !vi.is_finite() || vi < 0.0 {
-                return Err(CycleError::BadLine { line: lineno, reason: format!("speed_mps {vi} must be finite and >= 0") });
+                return Err(CycleError::BadLine {
+                    line: lineno,
+                    reason: format!("speed_mps {vi} must be finite and >= 0"),
+                });
             }
             if !gi.is_finite() || gi.abs() >= std::f64::consts::FRAC_PI_2 {
-                return Err(CycleError::BadLine { line: lineno, reason: format!("grade_rad {gi} must be finite with |grade| < pi/2") });
+                return Err(CycleError::BadLine {
+                    line: lineno,
+                    reason: format!("grade_rad {gi} must be finite with |grade| < pi/2"),
+                });
             }
             if let Some(&prev) = t.last() {
                 if ti <= prev {
@@ -120,7 +165,11 @@ impl DriveCycle {
             return Err(CycleError::TooFewRows { rows: t.len() });
         }
         let uniform = t.windows(2).all(|w| ((w[1] - w[0]) - 1.0).abs() < 1e-9);
-        let (v, g) = if uniform { (v, g) } else { (resample_1hz(&t, &v), resample_1hz(&t, &g)) };
+        let (v, g) = if uniform {
+            (v, g)
+        } else {
+            (resample_1hz(&t, &v), resample_1hz(&t, &g))
+        };
         Self::new(name, v, g)
     }
 
@@ -156,7 +205,10 @@ impl DriveCycle {
 
     /// Distance travelled, m (trapezoidal: mean speed over each step).
     pub fn distance_m(&self) -> f64 {
-        self.speed_mps.windows(2).map(|w| 0.5 * (w[0] + w[1]) * self.dt_s).sum()
+        self.speed_mps
+            .windows(2)
+            .map(|w| 0.5 * (w[0] + w[1]) * self.dt_s)
+            .sum()
     }
 
     /// Mean speed over the whole cycle, m/s.
@@ -166,7 +218,10 @@ impl DriveCycle {
 
     /// Number of stops: transitions from moving (> 0.1 m/s) to standing.
     pub fn stops(&self) -> usize {
-        self.speed_mps.windows(2).filter(|w| w[0] > 0.1 && w[1] <= 0.1).count()
+        self.speed_mps
+            .windows(2)
+            .filter(|w| w[0] > 0.1 && w[1] <= 0.1)
+            .count()
     }
 
     /// The part of the cycle from step `from` for at most `steps` steps.
@@ -195,10 +250,10 @@ impl DriveCycle {
         // with a brake so the trip ends standing.
         while v.len() <= n {
             let dwell = rng.range(p.dwell_s.0, p.dwell_s.1).round() as usize;
-            for _ in 0..dwell {
-                v.push(0.0);
-            }
-            let cruise = rng.range(p.cruise_speed_mps.0, p.cruise_speed_mps.1).min(p.max_speed_mps);
+            v.resize(v.len() + dwell, 0.0);
+            let cruise = rng
+                .range(p.cruise_speed_mps.0, p.cruise_speed_mps.1)
+                .min(p.max_speed_mps);
             let acc = rng.range(p.accel_mps2.0, p.accel_mps2.1);
             let dec = rng.range(p.decel_mps2.0, p.decel_mps2.1);
             let hold = rng.range(p.cruise_s.0, p.cruise_s.1).round() as usize;
@@ -293,7 +348,10 @@ impl SyntheticCycleParams {
     fn validate(&self) -> Result<(), CycleError> {
         let bad = |field, reason: String| Err(CycleError::BadParameter { field, reason });
         if !(self.duration_s.is_finite() && self.duration_s >= 2.0 && self.duration_s <= 1e6) {
-            return bad("duration_s", format!("{} must be in [2, 1e6]", self.duration_s));
+            return bad(
+                "duration_s",
+                format!("{} must be in [2, 1e6]", self.duration_s),
+            );
         }
         for (f, (lo, hi), positive) in [
             ("dwell_s", self.dwell_s, false),
@@ -302,12 +360,20 @@ impl SyntheticCycleParams {
             ("accel_mps2", self.accel_mps2, true),
             ("decel_mps2", self.decel_mps2, true),
         ] {
-            if !(lo.is_finite() && hi.is_finite() && lo <= hi && lo >= 0.0 && (!positive || lo > 0.0)) {
+            if !(lo.is_finite()
+                && hi.is_finite()
+                && lo <= hi
+                && lo >= 0.0
+                && (!positive || lo > 0.0))
+            {
                 return bad(f, format!("range ({lo}, {hi}) must be finite, ordered and non-negative (positive for rates and speeds)"));
             }
         }
         if !(self.max_speed_mps.is_finite() && self.max_speed_mps > 0.0) {
-            return bad("max_speed_mps", format!("{} must be > 0", self.max_speed_mps));
+            return bad(
+                "max_speed_mps",
+                format!("{} must be > 0", self.max_speed_mps),
+            );
         }
         Ok(())
     }
@@ -365,7 +431,8 @@ mod tests {
 
     #[test]
     fn grade_column_is_read() {
-        let c = DriveCycle::parse_csv("t", "time_s,speed_mps,grade_rad\n0,0,0.01\n1,1,0.02\n").unwrap();
+        let c =
+            DriveCycle::parse_csv("t", "time_s,speed_mps,grade_rad\n0,0,0.01\n1,1,0.02\n").unwrap();
         assert_eq!(c.grade_rad(), &[0.01, 0.02]);
     }
 
@@ -382,14 +449,23 @@ mod tests {
     #[test]
     fn errors_name_the_line_and_the_reason() {
         let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,0\n1,-2\n").unwrap_err();
-        assert_eq!(e, CycleError::BadLine { line: 3, reason: "speed_mps -2 must be finite and >= 0".into() });
+        assert_eq!(
+            e,
+            CycleError::BadLine {
+                line: 3,
+                reason: "speed_mps -2 must be finite and >= 0".into()
+            }
+        );
         let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,0\n0,1\n").unwrap_err();
         assert!(matches!(e, CycleError::BadLine { line: 3, .. }), "{e}");
         assert!(e.to_string().contains("does not increase"));
         let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,NaN\n1,1\n").unwrap_err();
         assert!(matches!(e, CycleError::BadLine { line: 2, .. }), "{e}");
         let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,abc\n").unwrap_err();
-        assert!(e.to_string().contains("line 2") && e.to_string().contains("not a number"), "{e}");
+        assert!(
+            e.to_string().contains("line 2") && e.to_string().contains("not a number"),
+            "{e}"
+        );
         let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,1\n").unwrap_err();
         assert_eq!(e, CycleError::TooFewRows { rows: 1 });
         let e = DriveCycle::parse_csv("t", "time,speed_mps\n0,1\n1,1\n").unwrap_err();
@@ -408,7 +484,10 @@ mod tests {
         let kmh = a.mean_speed_mps() * 3.6;
         assert!((13.0..=19.0).contains(&kmh), "mean speed {kmh} km/h");
         let per_stop = a.duration_s() / a.stops() as f64;
-        assert!((70.0..=110.0).contains(&per_stop), "one stop every {per_stop} s");
+        assert!(
+            (70.0..=110.0).contains(&per_stop),
+            "one stop every {per_stop} s"
+        );
         assert!(a.speed_mps().iter().all(|&v| v <= 16.67 + 1e-9));
         assert_eq!(*a.speed_mps().last().unwrap(), 0.0);
         let other = DriveCycle::synthetic(&SyntheticCycleParams { seed: 7, ..p }).unwrap();
@@ -417,7 +496,16 @@ mod tests {
 
     #[test]
     fn synthetic_parameters_are_checked() {
-        let p = SyntheticCycleParams { accel_mps2: (0.0, 1.0), ..Default::default() };
-        assert!(matches!(DriveCycle::synthetic(&p), Err(CycleError::BadParameter { field: "accel_mps2", .. })));
+        let p = SyntheticCycleParams {
+            accel_mps2: (0.0, 1.0),
+            ..Default::default()
+        };
+        assert!(matches!(
+            DriveCycle::synthetic(&p),
+            Err(CycleError::BadParameter {
+                field: "accel_mps2",
+                ..
+            })
+        ));
     }
 }

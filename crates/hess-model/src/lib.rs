@@ -25,7 +25,9 @@ pub use battery::BatteryPack;
 pub use cost::{CostModel, StageCost};
 pub use cycle::{CycleError, DriveCycle, SyntheticCycleParams};
 pub use model::BusModel;
-pub use params::{BatteryParams, CostParams, HessParams, ParamError, SupercapParams, VehicleParams};
+pub use params::{
+    BatteryParams, CostParams, HessParams, ParamError, SupercapParams, VehicleParams,
+};
 pub use supercap::SupercapPack;
 pub use vehicle::Vehicle;
 
@@ -37,7 +39,11 @@ pub enum Infeasible {
     PowerBeyondMaximum { power_w: f64, max_power_w: f64 },
     /// The current that delivers the power exceeds the pack's current limit.
     #[error("current {current_a} A is outside the limits [{min_a}, {max_a}] A")]
-    CurrentLimit { current_a: f64, min_a: f64, max_a: f64 },
+    CurrentLimit {
+        current_a: f64,
+        min_a: f64,
+        max_a: f64,
+    },
     /// The power is not a finite number.
     #[error("power is not finite")]
     NotFinite,
@@ -48,7 +54,11 @@ pub enum Infeasible {
 /// Solves `P = OCV·I − R·I²` for the root that tends to `P/OCV` as `R → 0`:
 /// `I = 2P / (OCV + sqrt(OCV² − 4RP))`, the numerically stable form of
 /// `(OCV − sqrt(OCV² − 4RP)) / (2R)` (no cancellation at small `P`).
-pub fn current_from_power(ocv_v: f64, resistance_ohm: f64, power_w: f64) -> Result<f64, Infeasible> {
+pub fn current_from_power(
+    ocv_v: f64,
+    resistance_ohm: f64,
+    power_w: f64,
+) -> Result<f64, Infeasible> {
     if !power_w.is_finite() {
         return Err(Infeasible::NotFinite);
     }
@@ -89,6 +99,9 @@ mod tests {
             }
             other => panic!("expected PowerBeyondMaximum, got {other:?}"),
         }
-        assert_eq!(current_from_power(100.0, 1.0, f64::NAN), Err(Infeasible::NotFinite));
+        assert_eq!(
+            current_from_power(100.0, 1.0, f64::NAN),
+            Err(Infeasible::NotFinite)
+        );
     }
 }

@@ -45,7 +45,10 @@ impl BusModel {
 
     /// The supercapacitor's soft SOC window (penalised outside), fractions.
     pub fn sc_soft_window(&self) -> (f64, f64) {
-        (self.params.cost.sc_soft_soc_min, self.params.cost.sc_soft_soc_max)
+        (
+            self.params.cost.sc_soft_soc_min,
+            self.params.cost.sc_soft_soc_max,
+        )
     }
 
     /// The battery's SOC window, fractions.

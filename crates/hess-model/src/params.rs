@@ -84,8 +84,12 @@ pub struct BatteryParams {
 
 impl Default for BatteryParams {
     fn default() -> Self {
-        let soc_ocv = vec![0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 0.95, 1.00];
-        let ocv = vec![3.065, 3.197, 3.234, 3.270, 3.292, 3.299, 3.303, 3.311, 3.334, 3.342, 3.345, 3.530];
+        let soc_ocv = vec![
+            0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 0.95, 1.00,
+        ];
+        let ocv = vec![
+            3.065, 3.197, 3.234, 3.270, 3.292, 3.299, 3.303, 3.311, 3.334, 3.342, 3.345, 3.530,
+        ];
         let soc_r = vec![0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90];
         let mohm = |v: [f64; 9]| v.iter().map(|m| m * 1e-3).collect::<Vec<_>>();
         let r_dch = mohm([3.08, 2.52, 2.44, 2.59, 2.39, 2.21, 2.09, 2.33, 2.13]);
@@ -95,7 +99,10 @@ impl Default for BatteryParams {
             strings_parallel: 7,
             cell_capacity_ah: 60.0,
             cell_ocv_v: Table1d { x: soc_ocv, y: ocv },
-            cell_r_discharge_ohm: Table1d { x: soc_r.clone(), y: r_dch },
+            cell_r_discharge_ohm: Table1d {
+                x: soc_r.clone(),
+                y: r_dch,
+            },
             cell_r_charge_ohm: Table1d { x: soc_r, y: r_chg },
             soc_min: 0.10,
             soc_max: 0.90,
@@ -220,15 +227,26 @@ pub(crate) fn positive(field: &'static str, v: f64) -> Result<(), ParamError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(ParamError::Invalid { field, reason: format!("must be a finite number > 0, got {v}") })
+        Err(ParamError::Invalid {
+            field,
+            reason: format!("must be a finite number > 0, got {v}"),
+        })
     }
 }
 
 pub(crate) fn fraction_window(field: &'static str, lo: f64, hi: f64) -> Result<(), ParamError> {
-    if lo.is_finite() && hi.is_finite() && (0.0..=1.0).contains(&lo) && (0.0..=1.0).contains(&hi) && lo < hi {
+    if lo.is_finite()
+        && hi.is_finite()
+        && (0.0..=1.0).contains(&lo)
+        && (0.0..=1.0).contains(&hi)
+        && lo < hi
+    {
         Ok(())
     } else {
-        Err(ParamError::Invalid { field, reason: format!("window [{lo}, {hi}] must satisfy 0 <= min < max <= 1") })
+        Err(ParamError::Invalid {
+            field,
+            reason: format!("window [{lo}, {hi}] must satisfy 0 <= min < max <= 1"),
+        })
     }
 }
 
@@ -248,7 +266,10 @@ impl HessParams {
             ("vehicle.regen_efficiency", v.regen_efficiency),
         ] {
             if !(x > 0.0 && x <= 1.0) {
-                return Err(ParamError::Invalid { field: f, reason: format!("efficiency must be in (0, 1], got {x}") });
+                return Err(ParamError::Invalid {
+                    field: f,
+                    reason: format!("efficiency must be in (0, 1], got {x}"),
+                });
             }
         }
         for (f, x) in [
@@ -257,29 +278,50 @@ impl HessParams {
             ("vehicle.auxiliary_power_w", v.auxiliary_power_w),
         ] {
             if !(x.is_finite() && x >= 0.0) {
-                return Err(ParamError::Invalid { field: f, reason: format!("must be finite and >= 0, got {x}") });
+                return Err(ParamError::Invalid {
+                    field: f,
+                    reason: format!("must be finite and >= 0, got {x}"),
+                });
             }
         }
         let b = &self.battery;
         if b.cells_series == 0 || b.strings_parallel == 0 {
-            return Err(ParamError::Invalid { field: "battery.cells_series", reason: "cell counts must be > 0".into() });
+            return Err(ParamError::Invalid {
+                field: "battery.cells_series",
+                reason: "cell counts must be > 0".into(),
+            });
         }
         positive("battery.cell_capacity_ah", b.cell_capacity_ah)?;
         positive("battery.max_discharge_current_a", b.max_discharge_current_a)?;
         positive("battery.max_charge_current_a", b.max_charge_current_a)?;
         b.cell_ocv_v.validate("battery.cell_ocv_v")?;
-        b.cell_r_discharge_ohm.validate("battery.cell_r_discharge_ohm")?;
+        b.cell_r_discharge_ohm
+            .validate("battery.cell_r_discharge_ohm")?;
         b.cell_r_charge_ohm.validate("battery.cell_r_charge_ohm")?;
         if b.cell_ocv_v.y.iter().any(|&x| x <= 0.0) {
-            return Err(ParamError::Invalid { field: "battery.cell_ocv_v", reason: "voltages must be > 0".into() });
+            return Err(ParamError::Invalid {
+                field: "battery.cell_ocv_v",
+                reason: "voltages must be > 0".into(),
+            });
         }
-        if b.cell_r_discharge_ohm.y.iter().chain(&b.cell_r_charge_ohm.y).any(|&x| x <= 0.0) {
-            return Err(ParamError::Invalid { field: "battery.cell_r_*_ohm", reason: "resistances must be > 0".into() });
+        if b.cell_r_discharge_ohm
+            .y
+            .iter()
+            .chain(&b.cell_r_charge_ohm.y)
+            .any(|&x| x <= 0.0)
+        {
+            return Err(ParamError::Invalid {
+                field: "battery.cell_r_*_ohm",
+                reason: "resistances must be > 0".into(),
+            });
         }
         fraction_window("battery.soc_min/soc_max", b.soc_min, b.soc_max)?;
         let s = &self.supercap;
         if s.modules_series == 0 || s.strings_parallel == 0 {
-            return Err(ParamError::Invalid { field: "supercap.modules_series", reason: "module counts must be > 0".into() });
+            return Err(ParamError::Invalid {
+                field: "supercap.modules_series",
+                reason: "module counts must be > 0".into(),
+            });
         }
         positive("supercap.module_max_voltage_v", s.module_max_voltage_v)?;
         positive("supercap.module_capacitance_f", s.module_capacitance_f)?;
@@ -294,21 +336,37 @@ impl HessParams {
         positive("cost.q_loss_fresh", c.q_loss_fresh)?;
         positive("cost.q_loss_end_of_life", c.q_loss_end_of_life)?;
         if c.q_loss_fresh >= c.q_loss_end_of_life {
-            return Err(ParamError::Invalid { field: "cost.q_loss_fresh", reason: "must be below q_loss_end_of_life".into() });
+            return Err(ParamError::Invalid {
+                field: "cost.q_loss_fresh",
+                reason: "must be below q_loss_end_of_life".into(),
+            });
         }
         for (f, x) in [
-            ("cost.aging_activation_j_per_mol", c.aging_activation_j_per_mol),
+            (
+                "cost.aging_activation_j_per_mol",
+                c.aging_activation_j_per_mol,
+            ),
             ("cost.aging_c_rate_j_per_mol", c.aging_c_rate_j_per_mol),
             ("cost.battery_price_usd_per_ah", c.battery_price_usd_per_ah),
-            ("cost.electricity_price_usd_per_kwh", c.electricity_price_usd_per_kwh),
+            (
+                "cost.electricity_price_usd_per_kwh",
+                c.electricity_price_usd_per_kwh,
+            ),
             ("cost.w_sc_usd_per_soc", c.w_sc_usd_per_soc),
             ("cost.w_bat_usd_per_soc", c.w_bat_usd_per_soc),
         ] {
             if !(x.is_finite() && x >= 0.0) {
-                return Err(ParamError::Invalid { field: f, reason: format!("must be finite and >= 0, got {x}") });
+                return Err(ParamError::Invalid {
+                    field: f,
+                    reason: format!("must be finite and >= 0, got {x}"),
+                });
             }
         }
-        fraction_window("cost.sc_soft_soc_min/sc_soft_soc_max", c.sc_soft_soc_min, c.sc_soft_soc_max)?;
+        fraction_window(
+            "cost.sc_soft_soc_min/sc_soft_soc_max",
+            c.sc_soft_soc_min,
+            c.sc_soft_soc_max,
+        )?;
         Ok(())
     }
 }
@@ -328,7 +386,8 @@ mod tests {
 
     #[test]
     fn partial_json_fills_defaults_and_unknown_fields_are_rejected() {
-        let p: HessParams = serde_json::from_str(r#"{"vehicle": {"empty_mass_kg": 12000}}"#).unwrap();
+        let p: HessParams =
+            serde_json::from_str(r#"{"vehicle": {"empty_mass_kg": 12000}}"#).unwrap();
         assert_eq!(p.vehicle.empty_mass_kg, 12_000.0);
         assert_eq!(p.vehicle.max_passengers, 145.0);
         assert!(serde_json::from_str::<HessParams>(r#"{"vehicle": {"mass": 1}}"#).is_err());
@@ -342,6 +401,10 @@ mod tests {
         assert!(e.contains("vehicle.regen_efficiency"), "{e}");
         let mut p = HessParams::default();
         p.cost.q_loss_fresh = 0.0;
-        assert!(p.validate().unwrap_err().to_string().contains("cost.q_loss_fresh"));
+        assert!(p
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("cost.q_loss_fresh"));
     }
 }

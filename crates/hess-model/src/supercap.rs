@@ -15,7 +15,10 @@ pub struct SupercapPack {
 impl SupercapPack {
     /// Builds a pack from validated parameters.
     pub fn new(params: SupercapParams) -> Result<Self, ParamError> {
-        let full = crate::HessParams { supercap: params.clone(), ..Default::default() };
+        let full = crate::HessParams {
+            supercap: params.clone(),
+            ..Default::default()
+        };
         full.validate()?;
         let s = params.modules_series as f64;
         let p = params.strings_parallel as f64;
@@ -59,7 +62,11 @@ impl SupercapPack {
         let i = current_from_power(self.ocv_v(soc), self.resistance_ohm, power_w)?;
         let lim = self.params.max_current_a;
         if i.abs() > lim {
-            return Err(Infeasible::CurrentLimit { current_a: i, min_a: -lim, max_a: lim });
+            return Err(Infeasible::CurrentLimit {
+                current_a: i,
+                min_a: -lim,
+                max_a: lim,
+            });
         }
         Ok(i)
     }
@@ -84,7 +91,13 @@ impl SupercapPack {
     /// Terminal power range for one step of `dt_s` at `soc`, W (min, max): within
     /// the current limit, and such that the SOC stays inside `[soc_floor, soc_ceiling]`
     /// at the end of the step. Used by the onboard controller as its hard limits.
-    pub fn power_limits_w(&self, soc: f64, dt_s: f64, soc_floor: f64, soc_ceiling: f64) -> (f64, f64) {
+    pub fn power_limits_w(
+        &self,
+        soc: f64,
+        dt_s: f64,
+        soc_floor: f64,
+        soc_ceiling: f64,
+    ) -> (f64, f64) {
         let lim = self.params.max_current_a;
         let q = self.soc_per_coulomb() * dt_s;
         // Current that would take the SOC exactly to the floor (discharge) / ceiling (charge).

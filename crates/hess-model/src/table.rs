@@ -30,7 +30,11 @@ impl Table1d {
     pub fn validate(&self, name: &'static str) -> Result<(), TableError> {
         let bad = |reason: String| Err(TableError::Invalid { name, reason });
         if self.x.len() != self.y.len() {
-            return bad(format!("{} breakpoints but {} values", self.x.len(), self.y.len()));
+            return bad(format!(
+                "{} breakpoints but {} values",
+                self.x.len(),
+                self.y.len()
+            ));
         }
         if self.x.is_empty() {
             return bad("no breakpoints".into());

@@ -12,7 +12,10 @@ pub struct Vehicle {
 impl Vehicle {
     /// Builds the model; `params` must already be valid (see [`crate::HessParams::validate`]).
     pub fn new(params: VehicleParams) -> Result<Self, ParamError> {
-        let full = crate::HessParams { vehicle: params.clone(), ..Default::default() };
+        let full = crate::HessParams {
+            vehicle: params.clone(),
+            ..Default::default()
+        };
         full.validate()?;
         Ok(Self { params })
     }
@@ -33,7 +36,14 @@ impl Vehicle {
     /// `v0_mps`, `v1_mps`: speeds at the start and end of the step; `grade_rad`:
     /// road slope; `dt_s`: step length. Uses the mean speed and the mean
     /// acceleration over the step (SPEC.md, "Conventions").
-    pub fn wheel_power_w(&self, v0_mps: f64, v1_mps: f64, grade_rad: f64, plf: f64, dt_s: f64) -> f64 {
+    pub fn wheel_power_w(
+        &self,
+        v0_mps: f64,
+        v1_mps: f64,
+        grade_rad: f64,
+        plf: f64,
+        dt_s: f64,
+    ) -> f64 {
         let p = &self.params;
         let m = self.mass_kg(plf);
         let v = 0.5 * (v0_mps + v1_mps);
@@ -74,7 +84,15 @@ impl Vehicle {
         let v = cycle.speed_mps();
         let g = cycle.grade_rad();
         (0..cycle.steps().min(plf_per_step.len()))
-            .map(|k| self.demand_w(v[k], v[k + 1], 0.5 * (g[k] + g[k + 1]), plf_per_step[k], cycle.dt_s()))
+            .map(|k| {
+                self.demand_w(
+                    v[k],
+                    v[k + 1],
+                    0.5 * (g[k] + g[k + 1]),
+                    plf_per_step[k],
+                    cycle.dt_s(),
+                )
+            })
             .collect()
     }
 }
@@ -128,9 +146,19 @@ mod tests {
     #[test]
     fn standing_still_needs_only_auxiliary_power() {
         let mut params = VehicleParams::default();
-        assert_eq!(Vehicle::new(params.clone()).unwrap().demand_w(0.0, 0.0, 0.0, 1.0, 1.0), 0.0);
+        assert_eq!(
+            Vehicle::new(params.clone())
+                .unwrap()
+                .demand_w(0.0, 0.0, 0.0, 1.0, 1.0),
+            0.0
+        );
         params.auxiliary_power_w = 5_000.0;
-        assert_eq!(Vehicle::new(params).unwrap().demand_w(0.0, 0.0, 0.0, 1.0, 1.0), 5_000.0);
+        assert_eq!(
+            Vehicle::new(params)
+                .unwrap()
+                .demand_w(0.0, 0.0, 0.0, 1.0, 1.0),
+            5_000.0
+        );
     }
 
     #[test]
