@@ -46,26 +46,54 @@ struct Machine {
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|m| m.trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
         .unwrap_or_else(|| "unknown".into())
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
     let model = BusModel::default();
-    let cycle = DriveCycle::synthetic(&SyntheticCycleParams { duration_s: args.steps as f64, ..Default::default() })?;
+    let cycle = DriveCycle::synthetic(&SyntheticCycleParams {
+        duration_s: args.steps as f64,
+        ..Default::default()
+    })?;
     let demand = model.vehicle.demand_profile_w(&cycle, 1.0);
-    let problem = DpProblem { model: &model, p_demand_w: &demand, soc_bat: 0.6, q_loss: 2e-5, soc_sc_target: 0.8 };
-    let all = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let problem = DpProblem {
+        model: &model,
+        p_demand_w: &demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    };
+    let all = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let mut threads = vec![1];
     if all > 1 {
         threads.push(all);
     }
-    let grids = [DpGrid::default(), DpGrid { soc_sc_points: 201, ..DpGrid::default() }];
+    let grids = [
+        DpGrid::default(),
+        DpGrid {
+            soc_sc_points: 201,
+            ..DpGrid::default()
+        },
+    ];
     let mut cases = Vec::new();
     for &t in &threads {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().context("building the thread pool")?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .context("building the thread pool")?;
         for grid in &grids {
-            let cfg = DpConfig { grid: grid.clone(), ..Default::default() };
+            let cfg = DpConfig {
+                grid: grid.clone(),
+                ..Default::default()
+            };
             // One untimed run warms caches and the pool.
             pool.install(|| solve(&problem, &cfg))?;
             let mut ms: Vec<f64> = (0..args.repeats)
@@ -87,14 +115,29 @@ pub fn run(args: BenchArgs) -> Result<()> {
             });
         }
     }
-    let report = Report { dp: cases, machine: Machine { cpus: all, cpu_model: cpu_model() } };
+    let report = Report {
+        dp: cases,
+        machine: Machine {
+            cpus: all,
+            cpu_model: cpu_model(),
+        },
+    };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
-        println!("machine: {} ({} CPUs)", report.machine.cpu_model, report.machine.cpus);
-        println!("{:>6} {:>7} {:>9} {:>8} {:>10} {:>8}", "steps", "states", "controls", "threads", "median_ms", "min_ms");
+        println!(
+            "machine: {} ({} CPUs)",
+            report.machine.cpu_model, report.machine.cpus
+        );
+        println!(
+            "{:>6} {:>7} {:>9} {:>8} {:>10} {:>8}",
+            "steps", "states", "controls", "threads", "median_ms", "min_ms"
+        );
         for c in &report.dp {
-            println!("{:>6} {:>7} {:>9} {:>8} {:>10.1} {:>8.1}", c.steps, c.states, c.controls, c.threads, c.median_ms, c.min_ms);
+            println!(
+                "{:>6} {:>7} {:>9} {:>8} {:>10.1} {:>8.1}",
+                c.steps, c.states, c.controls, c.threads, c.median_ms, c.min_ms
+            );
         }
     }
     Ok(())

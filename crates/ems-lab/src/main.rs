@@ -10,7 +10,11 @@ mod reproduce;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "ems-lab", version, about = "Cloud-planned EMS for hybrid city buses: research tool")]
+#[command(
+    name = "ems-lab",
+    version,
+    about = "Cloud-planned EMS for hybrid city buses: research tool"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -7,7 +7,12 @@ use anyhow::{Context, Result};
 use ems_sim::StrategyResult;
 use plotters::prelude::*;
 
-const COLORS: [RGBColor; 4] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(127, 127, 127)];
+const COLORS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(127, 127, 127),
+];
 
 fn panel(
     area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
@@ -44,7 +49,10 @@ fn panel(
     for (i, (name, ys)) in runs.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         chart
-            .draw_series(LineSeries::new(ys.iter().enumerate().map(|(k, &y)| (k as f64, y)), color.stroke_width(1)))
+            .draw_series(LineSeries::new(
+                ys.iter().enumerate().map(|(k, &y)| (k as f64, y)),
+                color.stroke_width(1),
+            ))
             .map_err(|e| anyhow::anyhow!("plot: {e}"))?
             .label(name.to_string())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
@@ -65,18 +73,39 @@ fn view(v: &[(String, Vec<f64>)]) -> Vec<(&str, &[f64])> {
 /// Writes a four-panel figure of `runs` (demand, battery power, SOC_sc, cumulative cost).
 pub fn strategy_figure(path: &Path, title: &str, runs: &[(&str, &StrategyResult)]) -> Result<()> {
     let root = SVGBackend::new(path, (1000, 1100)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
-    let root = root.titled(title, ("sans-serif", 20)).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    root.fill(&WHITE)
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    let root = root
+        .titled(title, ("sans-serif", 20))
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     let panels = root.split_evenly((4, 1));
     let kw = |v: &[f64]| v.iter().map(|p| p / 1000.0).collect::<Vec<_>>();
-    let demand: Vec<(String, Vec<f64>)> = runs.first().map(|(_, r)| vec![("demand".to_string(), kw(&r.series.p_demand_w))]).unwrap_or_default();
-    let bat: Vec<(String, Vec<f64>)> = runs.iter().map(|(n, r)| (n.to_string(), kw(&r.series.p_bat_w))).collect();
-    let soc: Vec<(String, Vec<f64>)> = runs.iter().map(|(n, r)| (n.to_string(), r.series.soc_sc.iter().map(|x| x * 100.0).collect())).collect();
-    let cost: Vec<(String, Vec<f64>)> = runs.iter().map(|(n, r)| (n.to_string(), r.series.cumulative_cost_usd.clone())).collect();
+    let demand: Vec<(String, Vec<f64>)> = runs
+        .first()
+        .map(|(_, r)| vec![("demand".to_string(), kw(&r.series.p_demand_w))])
+        .unwrap_or_default();
+    let bat: Vec<(String, Vec<f64>)> = runs
+        .iter()
+        .map(|(n, r)| (n.to_string(), kw(&r.series.p_bat_w)))
+        .collect();
+    let soc: Vec<(String, Vec<f64>)> = runs
+        .iter()
+        .map(|(n, r)| {
+            (
+                n.to_string(),
+                r.series.soc_sc.iter().map(|x| x * 100.0).collect(),
+            )
+        })
+        .collect();
+    let cost: Vec<(String, Vec<f64>)> = runs
+        .iter()
+        .map(|(n, r)| (n.to_string(), r.series.cumulative_cost_usd.clone()))
+        .collect();
     panel(&panels[0], "power demand", "P_demand (kW)", &view(&demand))?;
     panel(&panels[1], "battery power", "P_bat (kW)", &view(&bat))?;
     panel(&panels[2], "supercapacitor SOC", "SOC_sc (%)", &view(&soc))?;
     panel(&panels[3], "cumulative cost", "cost (USD)", &view(&cost))?;
-    root.present().with_context(|| format!("writing {}", path.display()))?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

@@ -59,7 +59,8 @@ fn check_plf(name: &str, v: f64) -> Result<f64> {
 }
 
 fn read_scenarios(path: &PathBuf) -> Result<Vec<(f64, f64)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading scenario file {}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading scenario file {}", path.display()))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -68,10 +69,20 @@ fn read_scenarios(path: &PathBuf) -> Result<Vec<(f64, f64)>> {
         }
         let parts: Vec<&str> = line.split(',').map(str::trim).collect();
         let [t, p] = parts[..] else {
-            bail!("{} line {}: expected `true_plf,predicted_plf`, got `{line}`", path.display(), i + 1);
+            bail!(
+                "{} line {}: expected `true_plf,predicted_plf`, got `{line}`",
+                path.display(),
+                i + 1
+            );
         };
         let parse = |s: &str, what: &str| -> Result<f64> {
-            let v: f64 = s.parse().map_err(|_| anyhow::anyhow!("{} line {}: {what} `{s}` is not a number", path.display(), i + 1))?;
+            let v: f64 = s.parse().map_err(|_| {
+                anyhow::anyhow!(
+                    "{} line {}: {what} `{s}` is not a number",
+                    path.display(),
+                    i + 1
+                )
+            })?;
             check_plf(what, v).with_context(|| format!("{} line {}", path.display(), i + 1))
         };
         out.push((parse(t, "true_plf")?, parse(p, "predicted_plf")?));
@@ -91,19 +102,31 @@ fn scenario_pairs(args: &ReproduceArgs) -> Result<(Vec<(f64, f64)>, serde_json::
             args.predicted_plf.len()
         );
     }
-    let sources = [!args.true_plf.is_empty(), args.scenarios.is_some(), args.data_dir.is_some()];
+    let sources = [
+        !args.true_plf.is_empty(),
+        args.scenarios.is_some(),
+        args.data_dir.is_some(),
+    ];
     if sources.iter().filter(|s| **s).count() > 1 {
         bail!("give scenarios one way: --true-plf/--predicted-plf pairs, --scenarios FILE, or --data-dir with --date");
     }
     if let Some(dir) = &args.data_dir {
-        let date_s = args.date.as_deref().context("--data-dir needs --date YYYY-MM-DD (the day whose hours are compared)")?;
-        let date = chrono::NaiveDate::parse_from_str(date_s, "%Y-%m-%d").with_context(|| format!("--date `{date_s}`: expected YYYY-MM-DD"))?;
+        let date_s = args
+            .date
+            .as_deref()
+            .context("--data-dir needs --date YYYY-MM-DD (the day whose hours are compared)")?;
+        let date = chrono::NaiveDate::parse_from_str(date_s, "%Y-%m-%d")
+            .with_context(|| format!("--date `{date_s}`: expected YYYY-MM-DD"))?;
         if args.hours.is_empty() {
             bail!("--hours: give at least one hour");
         }
-        let data = plf::Dataset::load_dir(dir, args.line).with_context(|| format!("loading data from {}", dir.display()))?;
+        let data = plf::Dataset::load_dir(dir, args.line)
+            .with_context(|| format!("loading data from {}", dir.display()))?;
         let hours = plf::peak_offpeak(&data, date, &args.hours).context("predicting PLF")?;
-        let pairs = hours.iter().map(|h| (h.true_plf, h.predicted_plf)).collect();
+        let pairs = hours
+            .iter()
+            .map(|h| (h.true_plf, h.predicted_plf))
+            .collect();
         let src = json!({"data_dir": dir.display().to_string(), "line": args.line, "date": date_s,
             "hours": hours.iter().map(|h| json!({"hour": h.hour, "true_plf": h.true_plf, "predicted_plf": h.predicted_plf})).collect::<Vec<_>>()});
         return Ok((pairs, src));
@@ -112,19 +135,30 @@ fn scenario_pairs(args: &ReproduceArgs) -> Result<(Vec<(f64, f64)>, serde_json::
         bail!("--date needs --data-dir");
     }
     if let Some(path) = &args.scenarios {
-        return Ok((read_scenarios(path)?, json!({"scenario_file": path.display().to_string()})));
+        return Ok((
+            read_scenarios(path)?,
+            json!({"scenario_file": path.display().to_string()}),
+        ));
     }
     if !args.true_plf.is_empty() {
         let pairs = args
             .true_plf
             .iter()
             .zip(&args.predicted_plf)
-            .map(|(&t, &p)| Ok((check_plf("--true-plf", t)?, check_plf("--predicted-plf", p)?)))
+            .map(|(&t, &p)| {
+                Ok((
+                    check_plf("--true-plf", t)?,
+                    check_plf("--predicted-plf", p)?,
+                ))
+            })
             .collect::<Result<_>>()?;
         return Ok((pairs, json!("command line")));
     }
     // The paper's Table 6: peak (08:00) and off-peak (12:00) on 2014-12-15.
-    Ok((vec![(0.92, 0.98), (0.32, 0.24)], json!("paper Table 6 defaults")))
+    Ok((
+        vec![(0.92, 0.98), (0.32, 0.24)],
+        json!("paper Table 6 defaults"),
+    ))
 }
 
 #[derive(Serialize)]
@@ -191,11 +225,25 @@ fn to_json(r: &ReproduceReport, plf_source: serde_json::Value) -> serde_json::Va
 }
 
 fn print_tables(r: &ReproduceReport) {
-    println!("Cycle {}: {} steps, {:.2} km", r.cycle.name, r.cycle.steps, r.cycle.distance_m / 1000.0);
+    println!(
+        "Cycle {}: {} steps, {:.2} km",
+        r.cycle.name,
+        r.cycle.steps,
+        r.cycle.distance_m / 1000.0
+    );
     println!("\nTable 4 - rule P_sc = a * P_demand + b fitted to the full-trip DP");
-    println!("{:>8} {:>9} {:>12} {:>7}", "PLF (%)", "slope a", "b (W)", "R^2");
+    println!(
+        "{:>8} {:>9} {:>12} {:>7}",
+        "PLF (%)", "slope a", "b (W)", "R^2"
+    );
     for p in &r.rules {
-        println!("{:>8.0} {:>9.4} {:>12.0} {:>7.4}", p.plf * 100.0, p.slope, p.intercept_w, p.r2);
+        println!(
+            "{:>8.0} {:>9.4} {:>12.0} {:>7.4}",
+            p.plf * 100.0,
+            p.slope,
+            p.intercept_w,
+            p.r2
+        );
     }
     println!("\nLoading effect (§4.2, run at PLF 100 %): planned at 100 % {:.4} USD, planned at 0 % {:.4} USD, +{:.2} %",
         r.loading_effect.cost_planned_right_usd, r.loading_effect.cost_planned_wrong_usd, r.loading_effect.extra_cost_pct);
@@ -203,11 +251,32 @@ fn print_tables(r: &ReproduceReport) {
         r.aging_effect.cost_planned_right_usd, r.aging_effect.cost_planned_wrong_usd, r.aging_effect.extra_cost_pct);
     for c in &r.comparison {
         println!("\nComparison (§4.5): true PLF {:.0} %, predicted {:.0} %  (costs settled to SOC_sc 80 %)", c.true_plf * 100.0, c.predicted_plf * 100.0);
-        println!("{:>13} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>10}", "strategy", "cost USD", "raw USD", "aging", "electric", "penalty", "end SOCsc", "peak C", "vs DP (%)");
+        println!(
+            "{:>13} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>10}",
+            "strategy",
+            "cost USD",
+            "raw USD",
+            "aging",
+            "electric",
+            "penalty",
+            "end SOCsc",
+            "peak C",
+            "vs DP (%)"
+        );
         for s in &c.results {
             let t = s.raw + s.settlement;
-            println!("{:>13} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>7.3} {:>+10.3}",
-                s.strategy.name(), s.settled_usd, s.raw.total_usd(), t.aging_usd, t.electric_usd, t.penalty_usd, s.end_soc_sc, s.peak_c_rate, c.vs_optimal_pct(s));
+            println!(
+                "{:>13} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>7.3} {:>+10.3}",
+                s.strategy.name(),
+                s.settled_usd,
+                s.raw.total_usd(),
+                t.aging_usd,
+                t.electric_usd,
+                t.penalty_usd,
+                s.end_soc_sc,
+                s.peak_c_rate,
+                c.vs_optimal_pct(s)
+            );
         }
     }
 }
@@ -222,7 +291,10 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     let cfg = SimConfig::default();
     let total = 3 + 4 * pairs.len() as u64;
     let bar = ProgressBar::new(total);
-    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let progress = |msg: &str| {
         bar.set_message(msg.to_string());
         bar.inc(1);
@@ -238,19 +310,44 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let mut written = Vec::new();
         for c in &report.comparison {
-            let name = format!("comparison_true{:.0}_pred{:.0}.svg", c.true_plf * 100.0, c.predicted_plf * 100.0);
+            let name = format!(
+                "comparison_true{:.0}_pred{:.0}.svg",
+                c.true_plf * 100.0,
+                c.predicted_plf * 100.0
+            );
             let path = dir.join(name);
-            let runs: Vec<(&str, &ems_sim::StrategyResult)> = c.results.iter().map(|r| (r.strategy.name(), r)).collect();
-            crate::plots::strategy_figure(&path, &format!("{}: true PLF {:.0} %, predicted {:.0} %", report.cycle.name, c.true_plf * 100.0, c.predicted_plf * 100.0), &runs)?;
+            let runs: Vec<(&str, &ems_sim::StrategyResult)> =
+                c.results.iter().map(|r| (r.strategy.name(), r)).collect();
+            crate::plots::strategy_figure(
+                &path,
+                &format!(
+                    "{}: true PLF {:.0} %, predicted {:.0} %",
+                    report.cycle.name,
+                    c.true_plf * 100.0,
+                    c.predicted_plf * 100.0
+                ),
+                &runs,
+            )?;
             written.push(path);
         }
         let effects = [
-            ("loading_effect.svg", "Loading effect: DP planned at PLF 100 % vs 0 %, run at 100 %", &report.loading_effect, ["planned at PLF 100 %", "planned at PLF 0 %"]),
-            ("aging_effect.svg", "Aging effect: DP planned at SOH 100 % vs 0 %, run at 100 %", &report.aging_effect, ["planned at SOH 100 %", "planned at SOH 0 %"]),
+            (
+                "loading_effect.svg",
+                "Loading effect: DP planned at PLF 100 % vs 0 %, run at 100 %",
+                &report.loading_effect,
+                ["planned at PLF 100 %", "planned at PLF 0 %"],
+            ),
+            (
+                "aging_effect.svg",
+                "Aging effect: DP planned at SOH 100 % vs 0 %, run at 100 %",
+                &report.aging_effect,
+                ["planned at SOH 100 %", "planned at SOH 0 %"],
+            ),
         ];
         for (file, title, e, names) in effects {
             let path = dir.join(file);
-            let runs: Vec<(&str, &ems_sim::StrategyResult)> = names.iter().copied().zip(e.runs.iter()).collect();
+            let runs: Vec<(&str, &ems_sim::StrategyResult)> =
+                names.iter().copied().zip(e.runs.iter()).collect();
             crate::plots::strategy_figure(&path, title, &runs)?;
             written.push(path);
         }

@@ -31,12 +31,25 @@ fn short_cycle() -> std::path::PathBuf {
 #[test]
 fn reproduce_json_has_the_documented_shape() {
     let out = ems_lab()
-        .args(["reproduce", "--json", "--true-plf", "0.9", "--predicted-plf", "0.8", "--cycle"])
+        .args([
+            "reproduce",
+            "--json",
+            "--true-plf",
+            "0.9",
+            "--predicted-plf",
+            "0.8",
+            "--cycle",
+        ])
         .arg(short_cycle())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
     assert_eq!(v["cycle"]["steps"], 240);
     assert_eq!(v["rules"].as_array().unwrap().len(), 6);
     assert!(v["loading_effect"]["extra_cost_pct"].is_f64());
@@ -45,7 +58,15 @@ fn reproduce_json_has_the_documented_shape() {
     assert_eq!(c["true_plf"], 0.9);
     for s in ["proposed", "rule_based", "optimal_dp", "battery_only"] {
         let st = &c["strategies"][s];
-        for k in ["cost_usd", "aging_usd", "electric_usd", "penalty_usd", "end_soc_sc", "peak_c_rate", "vs_optimal_pct"] {
+        for k in [
+            "cost_usd",
+            "aging_usd",
+            "electric_usd",
+            "penalty_usd",
+            "end_soc_sc",
+            "peak_c_rate",
+            "vs_optimal_pct",
+        ] {
             assert!(st[k].is_f64(), "{s}.{k} missing: {st}");
         }
     }
@@ -54,14 +75,26 @@ fn reproduce_json_has_the_documented_shape() {
 
 #[test]
 fn bad_input_gives_a_one_line_error_and_non_zero_exit() {
-    let out = ems_lab().args(["reproduce", "--true-plf", "1.5", "--predicted-plf", "0.8"]).output().unwrap();
+    let out = ems_lab()
+        .args(["reproduce", "--true-plf", "1.5", "--predicted-plf", "0.8"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--true-plf") && err.contains("[0, 1]"), "{err}");
-    let out = ems_lab().args(["reproduce", "--true-plf", "0.5"]).output().unwrap();
+    assert!(
+        err.contains("--true-plf") && err.contains("[0, 1]"),
+        "{err}"
+    );
+    let out = ems_lab()
+        .args(["reproduce", "--true-plf", "0.5"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("pairs"));
-    let out = ems_lab().args(["reproduce", "--cycle", "/nonexistent/cycle.csv"]).output().unwrap();
+    let out = ems_lab()
+        .args(["reproduce", "--cycle", "/nonexistent/cycle.csv"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/cycle.csv"));
 }
@@ -73,11 +106,25 @@ fn reproduce_takes_plf_from_the_data_directory() {
         return;
     };
     let out = ems_lab()
-        .args(["reproduce", "--json", "--data-dir", &dir, "--date", "2014-12-08", "--hours", "8,12", "--cycle"])
+        .args([
+            "reproduce",
+            "--json",
+            "--data-dir",
+            &dir,
+            "--date",
+            "2014-12-08",
+            "--hours",
+            "8,12",
+            "--cycle",
+        ])
         .arg(short_cycle())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let cmp = v["comparison"].as_array().unwrap();
     assert_eq!(cmp.len(), 2);
@@ -88,8 +135,15 @@ fn reproduce_takes_plf_from_the_data_directory() {
 
 #[test]
 fn bench_prints_json() {
-    let out = ems_lab().args(["bench", "--json", "--repeats", "1", "--steps", "30"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = ems_lab()
+        .args(["bench", "--json", "--repeats", "1", "--steps", "30"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let cases = v["dp"].as_array().unwrap();
     assert!(cases.len() >= 2);

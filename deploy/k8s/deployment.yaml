@@ -1,0 +1,70 @@
+# ems-cloud: stateless planning replicas; scaling out is adding pods.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: ems-cloud
+  labels:
+    app.kubernetes.io/name: ems-cloud
+spec:
+  replicas: 2
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: ems-cloud
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: ems-cloud
+    spec:
+      # Longer than the request deadline (EMS_REQUEST_TIMEOUT_MS = 10 s), so
+      # in-flight plans finish after SIGTERM.
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+      containers:
+        - name: ems-cloud
+          image: ems-cloud:latest
+          imagePullPolicy: IfNotPresent
+          ports:
+            - name: http
+              containerPort: 8080
+          env:
+            - name: EMS_BIND
+              value: "0.0.0.0:8080"
+            - name: EMS_ROUTES_DIR
+              value: /etc/ems/routes
+            - name: EMS_CACHE_MB
+              value: "512"
+            - name: EMS_QUEUE_BOUND
+              value: "8"
+            - name: EMS_REQUEST_TIMEOUT_MS
+              value: "10000"
+            - name: EMS_PLANNING
+              value: shared
+          readinessProbe:
+            httpGet:
+              path: /readyz
+              port: http
+            periodSeconds: 5
+            failureThreshold: 2
+          livenessProbe:
+            httpGet:
+              path: /healthz
+              port: http
+            initialDelaySeconds: 10
+            periodSeconds: 10
+          resources:
+            requests:
+              cpu: "1"
+              memory: 512Mi
+            limits:
+              cpu: "2"
+              memory: 1Gi
+          volumeMounts:
+            - name: routes
+              mountPath: /etc/ems/routes
+              readOnly: true
+      volumes:
+        - name: routes
+          configMap:
+            name: ems-routes
