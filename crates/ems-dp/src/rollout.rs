@@ -5,7 +5,7 @@ use hess_model::StageCost;
 use serde::{Deserialize, Serialize};
 
 use crate::config::DpError;
-use crate::solver::{interpolate, BatterySide, ValueTable};
+use crate::solver::{interpolate, ValueTable};
 
 /// One step of a plan.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -68,6 +68,15 @@ impl Plan {
     }
 }
 
+/// Control levels searched beyond the grid neighbours' optimal controls.
+const BRACKET_MARGIN: usize = 4;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Search {
+    Bracketed,
+    Full,
+}
+
 impl ValueTable {
     /// Follows the optimal policy from step `start_step` at `soc_sc` (any value
     /// on the grid's range, not only grid points) for at most `max_steps` steps
@@ -78,6 +87,60 @@ impl ValueTable {
         start_step: usize,
         soc_sc: f64,
         max_steps: usize,
+    ) -> Result<Plan, DpError> {
+        self.roll_out_with(start_step, soc_sc, max_steps, Search::Bracketed)
+    }
+
+    /// [`Self::roll_out`] evaluating *every* control at every step, instead of
+    /// the controls around the grid neighbours' optimal ones. Slower; the two
+    /// agree (tested), this one is the reference.
+    pub fn roll_out_full_search(
+        &self,
+        start_step: usize,
+        soc_sc: f64,
+        max_steps: usize,
+    ) -> Result<Plan, DpError> {
+        self.roll_out_with(start_step, soc_sc, max_steps, Search::Full)
+    }
+
+    /// The controls worth evaluating from continuous state `x`: those between
+    /// the optimal controls of the two grid states around `x`, widened by
+    /// [`BRACKET_MARGIN`] levels on each side. The optimal policy moves smoothly
+    /// with the state, so the continuous optimum lies there; searching ~10
+    /// controls instead of ~200 makes a roll-out (one per bus per minute in the
+    /// cloud) an order of magnitude cheaper.
+    fn bracket(
+        &self,
+        x: f64,
+        bat_cost: &[f64],
+        blo: usize,
+        bhi: usize,
+        next: &[f64],
+    ) -> (usize, usize) {
+        let ns = self.soc_grid.len();
+        let nc = self.p_sc_grid.len();
+        let pos = (x - self.soc_grid[0]) / self.grid_step();
+        let i = (pos.floor().max(0.0) as usize).min(ns - 2);
+        let st = &self.sc_table;
+        match (
+            st.argmin(i, nc, bat_cost, blo, bhi, next),
+            st.argmin(i + 1, nc, bat_cost, blo, bhi, next),
+        ) {
+            (Some(a), Some(b)) => (
+                a.min(b).saturating_sub(BRACKET_MARGIN).max(blo),
+                (a.max(b) + BRACKET_MARGIN + 1).min(bhi),
+            ),
+            // A neighbour with no feasible control: search everything.
+            _ => (blo, bhi),
+        }
+    }
+
+    fn roll_out_with(
+        &self,
+        start_step: usize,
+        soc_sc: f64,
+        max_steps: usize,
+        search: Search,
     ) -> Result<Plan, DpError> {
         let n = self.steps();
         if start_step >= n {
@@ -105,8 +168,6 @@ impl ValueTable {
         let dt = self.config.dt_s;
         let window = self.model.sc_soft_window();
         let dx = self.grid_step();
-        let mut bat = BatterySide::new(self.p_sc_grid.len());
-        let parts = self.parts();
         let mut plan = Plan {
             start_step,
             steps: Vec::with_capacity(end - start_step),
@@ -121,11 +182,22 @@ impl ValueTable {
         let mut soc_bat = self.soc_bat;
         for k in start_step..end {
             let p_dem = self.p_demand_w[k];
-            bat.compute(&parts, p_dem);
+            let (bat_cost, bat_current, blo, bhi) = self.battery_step(k);
             let next = self.row(k + 1);
+            let (jlo, jhi) = if search == Search::Full {
+                (blo, bhi)
+            } else {
+                self.bracket(x, bat_cost, blo, bhi, next)
+            };
             let mut best: Option<(f64, usize, f64, f64)> = None;
-            for j in bat.lo..bat.hi {
-                let p_sc = self.p_sc_grid[j];
+            for (j, (&p_sc, &b)) in self
+                .p_sc_grid
+                .iter()
+                .zip(bat_cost)
+                .enumerate()
+                .take(jhi)
+                .skip(jlo)
+            {
                 let Ok(i_sc) = sc.current_a(x, p_sc) else {
                     continue;
                 };
@@ -133,7 +205,7 @@ impl ValueTable {
                 let Some(v) = interpolate(next, x_lo, dx, xn) else {
                     continue;
                 };
-                let c = bat.cost[j]
+                let c = b
                     + self.model.cost.loss_usd(i_sc, sc.resistance_ohm(), dt)
                     + self.model.cost.sc_penalty_usd(xn, window)
                     + v;
@@ -148,7 +220,7 @@ impl ValueTable {
             })?;
             let p_sc = self.p_sc_grid[j];
             let p_bat = p_dem - p_sc;
-            let i_bat = bat.current_a[j];
+            let i_bat = bat_current[j];
             let r_bat = self.battery.resistance_for(p_bat);
             let soc_bat_next = self.model.battery.next_soc(soc_bat, i_bat, dt);
             let cost = StageCost {

@@ -333,3 +333,32 @@ fn bad_inputs_are_named() {
         .to_string()
         .contains("soc_sc"));
 }
+
+#[test]
+fn bracketed_roll_out_agrees_with_the_full_search() {
+    let model = BusModel::default();
+    let cycle = china_cycle().unwrap_or_else(|| synthetic(1314.0));
+    for plf in [0.0, 0.6, 1.0] {
+        let demand = model.vehicle.demand_profile_w(&cycle, plf);
+        let problem = DpProblem {
+            model: &model,
+            p_demand_w: &demand,
+            soc_bat: 0.6,
+            q_loss: 2e-5,
+            soc_sc_target: 0.8,
+        };
+        let table = solve(&problem, &DpConfig::default()).unwrap();
+        for (k, x0) in [(0, 0.8), (0, 0.523), (400, 0.91), (900, 0.66)] {
+            let fast = table.roll_out(k, x0, 1200).unwrap();
+            let full = table.roll_out_full_search(k, x0, 1200).unwrap();
+            let (a, b) = (
+                fast.cost.total_usd() + fast.value_at_end_usd + fast.terminal_penalty_usd,
+                full.cost.total_usd() + full.value_at_end_usd + full.terminal_penalty_usd,
+            );
+            assert!(
+                (a - b).abs() <= 1e-4 * b,
+                "PLF {plf} from ({k}, {x0}): bracketed {a} vs full {b}"
+            );
+        }
+    }
+}

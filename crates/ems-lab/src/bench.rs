@@ -31,9 +31,20 @@ struct Case {
     min_ms: f64,
 }
 
+/// A forward roll-out of the default table: what one cached cloud plan costs.
+#[derive(Serialize)]
+struct RolloutCase {
+    steps: usize,
+    states: usize,
+    controls: usize,
+    median_ms: f64,
+    min_ms: f64,
+}
+
 #[derive(Serialize)]
 struct Report {
     dp: Vec<Case>,
+    rollout: RolloutCase,
     machine: Machine,
 }
 
@@ -115,8 +126,29 @@ pub fn run(args: BenchArgs) -> Result<()> {
             });
         }
     }
+    let cfg = DpConfig::default();
+    let table = solve(&problem, &cfg)?;
+    let reps = (args.repeats * 5).max(5);
+    let mut ms: Vec<f64> = (0..reps)
+        .map(|r| {
+            let t0 = Instant::now();
+            // Vary the start state so no run is a repeat of the previous one.
+            let x = 0.6 + 0.3 * f64::from(r) / f64::from(reps);
+            let plan = table.roll_out(0, x, demand.len());
+            plan.map(|_| t0.elapsed().as_secs_f64() * 1e3)
+        })
+        .collect::<Result<_, _>>()?;
+    ms.sort_by(f64::total_cmp);
+    let rollout = RolloutCase {
+        steps: demand.len(),
+        states: cfg.grid.soc_sc_points,
+        controls: cfg.grid.control_levels,
+        median_ms: ms[ms.len() / 2],
+        min_ms: ms[0],
+    };
     let report = Report {
         dp: cases,
+        rollout,
         machine: Machine {
             cpus: all,
             cpu_model: cpu_model(),

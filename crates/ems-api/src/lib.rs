@@ -1,0 +1,329 @@
+//! Wire types of the cloud planning API (`/v1`), shared by the cloud service
+//! (`ems-cloud`) and the vehicle (`ems-bus`).
+//!
+//! This crate is deliberately small: plain serde structs, no physics, no solver,
+//! no HTTP client. With the `openapi` feature every type also derives
+//! `utoipa::ToSchema`, so the cloud can generate its OpenAPI document from the
+//! same definitions the bus compiles against.
+//!
+//! Conventions (SPEC.md): SI units, named in the fields (`_w`, `_s`, `_usd`);
+//! SOC, SOH and PLF are fractions in [0, 1]; positive power means *discharging*
+//! the store. Times are RFC 3339 strings with an explicit offset.
+
+use serde::{Deserialize, Serialize};
+
+#[cfg(feature = "openapi")]
+use utoipa::ToSchema;
+
+/// The path prefix of every versioned endpoint.
+pub const API_PREFIX: &str = "/v1";
+
+/// How long a plan is meant to be followed before the bus asks again, s (paper §3.2: re-planned every 60 s).
+pub const PLAN_VALID_FOR_S: f64 = 60.0;
+
+/// Planning horizon of one plan, s (paper §3.2.1).
+pub const PLAN_HORIZON_S: usize = 1200;
+
+/// `POST /v1/plan`: a bus's state, asking for its next reference.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct PlanRequest {
+    /// The asking bus (1..=64 characters).
+    pub bus_id: String,
+    /// The route the bus drives (see `GET /v1/routes`).
+    pub route_id: String,
+    /// When the trip started: RFC 3339 with offset, e.g. `2014-11-03T08:00:00+08:00`.
+    pub trip_start: String,
+    /// Seconds into the trip (0 ≤ position < trip duration).
+    pub position_s: f64,
+    /// Battery state of charge, fraction in [0, 1].
+    pub soc_bat: f64,
+    /// Supercapacitor state of charge, fraction inside the DP grid (default [0.45, 1.0]).
+    pub soc_sc: f64,
+    /// Battery state of health, fraction in [0, 1] (1 = new, 0 = end of life).
+    pub soh: f64,
+    /// Passenger load factor measured on board, fraction in [0, 1]. When given it
+    /// replaces the prediction for this plan (`plf_source` = `observed`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_plf: Option<f64>,
+}
+
+/// The linear rule `P_sc = slope·P_demand + intercept_w` the onboard controller
+/// uses to correct against the actual demand (§3.2.2-3.2.3), with its SOC guards.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct Rule {
+    /// Slope a, W per W.
+    pub slope: f64,
+    /// Intercept b, W.
+    pub intercept_w: f64,
+    /// Coefficient of determination of the fit.
+    pub r2: f64,
+    /// Below this SOC_sc the battery takes any extra demand (0.51).
+    pub soc_sc_low: f64,
+    /// Above this SOC_sc the battery takes any extra regeneration (0.99).
+    pub soc_sc_high: f64,
+}
+
+/// Where the rule of a plan came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum RuleSource {
+    /// Fitted to this plan's trajectory.
+    Fitted,
+    /// The fit was singular (the demand barely varies, e.g. standing at a
+    /// terminus); this is the last rule fitted for this bus.
+    PreviousKept,
+    /// The fit was singular and no earlier rule is known for this bus: `rule` is
+    /// absent and the bus keeps the rule it has.
+    Unavailable,
+}
+
+/// Where the PLF the plan was made for came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum PlfSource {
+    /// The model's prediction for the trip's hour.
+    Predicted,
+    /// The bus's `observed_plf`.
+    Observed,
+}
+
+/// Expected cost of following the plan, USD (eq. 16, 28-29).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct CostSplit {
+    /// Battery capacity fade priced at C_bat.
+    pub aging_usd: f64,
+    /// Ohmic losses of both stores priced at C_ele.
+    pub electric_usd: f64,
+    /// Soft-constraint slack (SOC windows), including the terminal condition when the plan reaches it.
+    pub penalty_usd: f64,
+    /// Sum of the three.
+    pub total_usd: f64,
+    /// Optimal cost-to-go of the start state over the solved horizon.
+    pub value_at_start_usd: f64,
+}
+
+/// How the plan was computed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct SolverInfo {
+    /// `shared` (fleet value table, rolled out) or `receding` (a DP per request).
+    pub mode: String,
+    /// SOC_sc grid points.
+    pub soc_sc_points: usize,
+    /// Supercapacitor power levels.
+    pub control_levels: usize,
+    /// Steps of the solved DP horizon (the full trip in shared mode).
+    pub horizon_steps: usize,
+    /// Wall time of the DP backward pass this plan used, ms (of the original solve when reused).
+    pub solve_ms: f64,
+    /// Wall time of the forward roll-out, ms.
+    pub rollout_ms: f64,
+    /// True when a value table solved earlier (for any bus) was reused.
+    pub table_reused: bool,
+    /// The PLF the demand profile was computed with (the bucket centre in shared mode).
+    pub plf_planned: f64,
+    /// The SOH the table was solved for (the bucket centre in shared mode).
+    pub soh_planned: f64,
+    /// The battery SOC the table held for OCV and resistance (bucket centre in shared mode).
+    pub soc_bat_planned: f64,
+    /// SOC_sc target of the terminal charge-sustaining condition.
+    pub soc_sc_target: f64,
+}
+
+/// `POST /v1/plan` answer: the reference profiles for the next horizon and the rule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct PlanResponse {
+    /// Unique id of this plan.
+    pub plan_id: String,
+    /// When the plan was made, RFC 3339 (UTC).
+    pub issued_at: String,
+    /// How long to follow it before asking again, s.
+    pub valid_for_s: f64,
+    /// Step of every array, s.
+    pub dt_s: f64,
+    /// Trip position of the first array element, s (the request's position, floored).
+    pub start_position_s: f64,
+    /// PLF predicted for the trip's hour.
+    pub predicted_plf: f64,
+    /// The model that predicted it.
+    pub plf_model: String,
+    /// Which PLF the plan used.
+    pub plf_source: PlfSource,
+    /// Predicted HESS demand per step, W (up to the 1200 s horizon, clipped at the trip end).
+    pub p_demand_ref_w: Vec<f64>,
+    /// Battery power reference per step, W. `p_bat_ref_w + p_sc_ref_w = p_demand_ref_w`.
+    pub p_bat_ref_w: Vec<f64>,
+    /// Supercapacitor power reference per step, W.
+    pub p_sc_ref_w: Vec<f64>,
+    /// SOC_sc at the start of each step and after the last (one more than the power arrays).
+    pub soc_sc_ref: Vec<f64>,
+    /// The onboard rule; absent only when `rule_source` is `unavailable`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rule: Option<Rule>,
+    /// Where the rule came from.
+    pub rule_source: RuleSource,
+    /// Expected cost of the plan.
+    pub cost: CostSplit,
+    /// Solver facts.
+    pub solver: SolverInfo,
+}
+
+/// `POST /v1/predict`: PLF of a route at some times.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct PredictRequest {
+    /// A known route.
+    pub route_id: String,
+    /// RFC 3339 times with offset (1..=1000); the local hour is what counts.
+    pub times: Vec<String>,
+}
+
+/// One predicted PLF.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct PlfPrediction {
+    /// The time as given.
+    pub time: String,
+    /// Predicted PLF, fraction in [0, 1].
+    pub plf: f64,
+}
+
+/// `POST /v1/predict` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct PredictResponse {
+    /// The route asked for.
+    pub route_id: String,
+    /// The model that predicted.
+    pub model: String,
+    /// One per requested time, in order.
+    pub predictions: Vec<PlfPrediction>,
+}
+
+/// A route as listed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct RouteSummary {
+    /// Route id.
+    pub id: String,
+    /// Version, incremented by every `PUT`.
+    pub version: u64,
+    /// Number of 1 Hz speed samples.
+    pub samples: usize,
+    /// Trip duration, s (samples − 1).
+    pub duration_s: f64,
+    /// Distance, m.
+    pub distance_m: f64,
+    /// Mean speed, m/s.
+    pub mean_speed_mps: f64,
+}
+
+/// `GET /v1/routes` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct RouteList {
+    /// Every known route, by id.
+    pub routes: Vec<RouteSummary>,
+}
+
+/// `GET /v1/routes/{id}` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct RouteDetail {
+    /// Summary facts.
+    pub summary: RouteSummary,
+    /// Speed samples, m/s at 1 Hz.
+    pub speed_mps: Vec<f64>,
+    /// Road grade samples, rad.
+    pub grade_rad: Vec<f64>,
+}
+
+/// `PUT /v1/routes/{id}` JSON body (CSV `time_s,speed_mps[,grade_rad]` with
+/// `Content-Type: text/csv` is accepted too).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct RouteUpload {
+    /// Speed samples, m/s at 1 Hz (finite, ≥ 0, at least 2).
+    pub speed_mps: Vec<f64>,
+    /// Road grade samples, rad (same length; default flat).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grade_rad: Option<Vec<f64>>,
+}
+
+/// The body of every 4xx/5xx answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct ErrorBody {
+    /// What went wrong.
+    pub error: ErrorDetail,
+}
+
+/// What went wrong, machine- and human-readable.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct ErrorDetail {
+    /// Stable machine-readable code, e.g. `out_of_range`, `unknown_route`, `overloaded`.
+    pub code: String,
+    /// Human-readable explanation naming the input and what was expected.
+    pub message: String,
+    /// The offending request field, when one is to blame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+}
+
+/// `GET /healthz` and `GET /readyz` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct Health {
+    /// `ok`, or `starting` while the PLF model is not ready.
+    pub status: String,
+    /// The PLF model in use, once ready.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_request_round_trips_and_observed_plf_is_optional() {
+        let text = r#"{"bus_id":"b1","route_id":"synthetic-1","trip_start":"2014-11-03T08:00:00+08:00",
+            "position_s":12.5,"soc_bat":0.6,"soc_sc":0.8,"soh":1.0}"#;
+        let req: PlanRequest = serde_json::from_str(text).unwrap();
+        assert_eq!(req.observed_plf, None);
+        let back: PlanRequest =
+            serde_json::from_str(&serde_json::to_string(&req).unwrap()).unwrap();
+        assert_eq!(back, req);
+    }
+
+    #[test]
+    fn unknown_fields_are_rejected() {
+        let text = r#"{"bus_id":"b1","route_id":"r","trip_start":"x","position_s":0,"soc_bat":0.6,
+            "soc_sc":0.8,"soh":1.0,"socsc":0.8}"#;
+        assert!(serde_json::from_str::<PlanRequest>(text).is_err());
+    }
+
+    #[test]
+    fn error_body_has_the_documented_shape() {
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: "out_of_range".into(),
+                message: "m".into(),
+                field: Some("soc_sc".into()),
+            },
+        };
+        let v: serde_json::Value = serde_json::to_value(&body).unwrap();
+        assert_eq!(v["error"]["field"], "soc_sc");
+        assert_eq!(v["error"]["code"], "out_of_range");
+    }
+}

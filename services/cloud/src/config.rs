@@ -1,0 +1,375 @@
+//! Service configuration: one typed [`Config`], filled from built-in defaults,
+//! an optional TOML file, `EMS_*` environment variables and command-line flags.
+//!
+//! Precedence, highest first: command-line flag, environment variable, TOML file
+//! (`--config FILE` / `EMS_CONFIG`), built-in default. The TOML file uses the
+//! field names of [`Config`] (e.g. `bind = "127.0.0.1:9000"`, `cache_mb = 256`).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+/// How plans are computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanningMode {
+    /// Fleet sharing: cache the full-trip value table per (route, PLF, SOH,
+    /// battery SOC) bucket and roll out from each bus's state.
+    Shared,
+    /// The paper's receding horizon: one DP over the next horizon per request.
+    Receding,
+}
+
+impl PlanningMode {
+    /// The name used on the wire and in metrics.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PlanningMode::Shared => "shared",
+            PlanningMode::Receding => "receding",
+        }
+    }
+}
+
+/// Which PLF learner to train at start when no saved model is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PlfKind {
+    /// Hourly mean by day of week (trains instantly).
+    Average,
+    /// Regression tree.
+    Tree,
+    /// Gradient-boosted trees (the paper's best; default).
+    Gbdt,
+    /// Four-layer perceptron.
+    Nn,
+}
+
+impl PlfKind {
+    pub(crate) fn to_plf(self) -> plf::ModelKind {
+        match self {
+            PlfKind::Average => plf::ModelKind::Average,
+            PlfKind::Tree => plf::ModelKind::Tree,
+            PlfKind::Gbdt => plf::ModelKind::Gbdt,
+            PlfKind::Nn => plf::ModelKind::Nn,
+        }
+    }
+}
+
+/// Everything the service needs to start. Defaults come from SPEC.md.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Address to listen on.
+    pub bind: SocketAddr,
+    /// Directory with real boardings/weather/calendar files (plf `Dataset::load_dir`);
+    /// `None`: the embedded synthetic history.
+    pub data_dir: Option<PathBuf>,
+    /// Bus line whose boardings are read from `data_dir`.
+    pub line: u32,
+    /// Directory of route CSV files (`time_s,speed_mps[,grade_rad]`); each file
+    /// `NAME.csv` becomes route `NAME`. The synthetic route is always present.
+    pub routes_dir: Option<PathBuf>,
+    /// A saved PLF predictor (plf JSON); `None`: train one at start.
+    pub model: Option<PathBuf>,
+    /// Learner trained at start when `model` is not given.
+    pub plf_kind: PlfKind,
+    /// DP SOC_sc grid points (551 = 0.1 % over 45-100 %).
+    pub soc_sc_points: usize,
+    /// DP supercapacitor power levels (odd).
+    pub control_levels: usize,
+    /// Memory bound of the shared value-table cache, MiB.
+    pub cache_mb: usize,
+    /// DP worker threads (rayon pool); 0 = one per core.
+    pub workers: usize,
+    /// Most DP solves pending or running at once; beyond it plans get 503.
+    pub queue_bound: usize,
+    /// Deadline of one request, ms.
+    pub request_timeout_ms: u64,
+    /// Shared value tables or per-request receding-horizon DP.
+    pub planning: PlanningMode,
+    /// Largest accepted request body, bytes.
+    pub body_limit_bytes: usize,
+    /// Longest accepted route, samples (1 Hz).
+    pub max_route_samples: usize,
+    /// Planning horizon, s.
+    pub horizon_s: usize,
+    /// Charge-sustaining SOC_sc target at the horizon end (the trip's start value).
+    pub soc_sc_target: f64,
+    /// Width of a PLF bucket of the shared cache (fraction).
+    pub plf_bucket: f64,
+    /// Width of an SOH bucket of the shared cache (fraction).
+    pub soh_bucket: f64,
+    /// Width of a battery-SOC bucket of the shared cache (fraction).
+    pub soc_bat_bucket: f64,
+    /// Below this standard deviation of the horizon's demand, W, the rule fit is singular.
+    pub min_demand_std_w: f64,
+    /// Guard SOCs sent with the rule (§3.2.3).
+    pub rule_soc_sc_low: f64,
+    pub rule_soc_sc_high: f64,
+    /// Test hook: every DP solve sleeps this long first, ms. Keep 0 in production.
+    pub test_solve_delay_ms: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            bind: SocketAddr::from(([0, 0, 0, 0], 8080)),
+            data_dir: None,
+            line: 11,
+            routes_dir: None,
+            model: None,
+            plf_kind: PlfKind::Gbdt,
+            soc_sc_points: 551,
+            control_levels: 201,
+            cache_mb: 512,
+            workers: 0,
+            queue_bound: 8,
+            request_timeout_ms: 10_000,
+            planning: PlanningMode::Shared,
+            body_limit_bytes: 4 * 1024 * 1024,
+            max_route_samples: 4 * 3600 + 1,
+            horizon_s: 1200,
+            soc_sc_target: 0.80,
+            plf_bucket: 0.02,
+            soh_bucket: 0.01,
+            soc_bat_bucket: 0.05,
+            min_demand_std_w: 1000.0,
+            rule_soc_sc_low: 0.51,
+            rule_soc_sc_high: 0.99,
+            test_solve_delay_ms: 0,
+        }
+    }
+}
+
+impl Config {
+    /// Checks the settings once, naming the first bad one.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let dp = self.dp_config();
+        dp.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        anyhow::ensure!(self.queue_bound >= 1, "queue_bound must be >= 1");
+        anyhow::ensure!(
+            self.request_timeout_ms >= 1,
+            "request_timeout_ms must be >= 1"
+        );
+        anyhow::ensure!(self.horizon_s >= 1, "horizon_s must be >= 1");
+        anyhow::ensure!(
+            self.max_route_samples >= 2,
+            "max_route_samples must be >= 2"
+        );
+        for (name, w) in [
+            ("plf_bucket", self.plf_bucket),
+            ("soh_bucket", self.soh_bucket),
+            ("soc_bat_bucket", self.soc_bat_bucket),
+        ] {
+            anyhow::ensure!(
+                w.is_finite() && w > 0.0 && w <= 1.0,
+                "{name} {w} must be in (0, 1]"
+            );
+        }
+        let (lo, hi) = (dp.grid.soc_sc_min, dp.grid.soc_sc_max);
+        anyhow::ensure!(
+            self.soc_sc_target.is_finite() && (lo..=hi).contains(&self.soc_sc_target),
+            "soc_sc_target {} must be inside the DP grid [{lo}, {hi}]",
+            self.soc_sc_target
+        );
+        anyhow::ensure!(
+            self.min_demand_std_w.is_finite() && self.min_demand_std_w >= 0.0,
+            "min_demand_std_w must be >= 0"
+        );
+        Ok(())
+    }
+
+    /// The DP settings: SPEC defaults with this config's grid sizes.
+    pub fn dp_config(&self) -> ems_dp::DpConfig {
+        let mut c = ems_dp::DpConfig::default();
+        c.grid.soc_sc_points = self.soc_sc_points;
+        c.grid.control_levels = self.control_levels;
+        c
+    }
+
+    /// Number of DP worker threads to start.
+    pub fn worker_threads(&self) -> usize {
+        if self.workers > 0 {
+            self.workers
+        } else {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(2)
+        }
+    }
+}
+
+/// Command-line flags; each also reads an `EMS_*` environment variable.
+#[derive(Debug, Clone, Default, clap::Parser)]
+#[command(
+    name = "ems-cloud",
+    version,
+    about = "Cloud planning service: PLF prediction and DP planning for hybrid buses"
+)]
+#[command(
+    after_help = "Precedence: flag > EMS_* environment variable > --config TOML file > built-in default."
+)]
+pub struct Args {
+    /// TOML file with any of the settings below (field names as in the long flags, with `_`).
+    #[arg(long, env = "EMS_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Address to listen on [default: 0.0.0.0:8080].
+    #[arg(long, env = "EMS_BIND")]
+    pub bind: Option<SocketAddr>,
+    /// Directory with real boardings, weather and calendar files [default: embedded synthetic history].
+    #[arg(long, env = "EMS_DATA_DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// Bus line read from --data-dir [default: 11, the paper's line].
+    #[arg(long, env = "EMS_LINE")]
+    pub line: Option<u32>,
+    /// Directory of route CSV files (time_s,speed_mps[,grade_rad]); NAME.csv becomes route NAME.
+    #[arg(long, env = "EMS_ROUTES_DIR")]
+    pub routes_dir: Option<PathBuf>,
+    /// Saved PLF predictor JSON [default: train one at start].
+    #[arg(long, env = "EMS_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Learner trained at start when --model is not given [default: gbdt].
+    #[arg(long, env = "EMS_PLF_KIND", value_enum)]
+    pub plf_kind: Option<PlfKind>,
+    /// DP SOC_sc grid points [default: 551].
+    #[arg(long, env = "EMS_SOC_SC_POINTS")]
+    pub soc_sc_points: Option<usize>,
+    /// DP supercapacitor power levels, odd [default: 201].
+    #[arg(long, env = "EMS_CONTROL_LEVELS")]
+    pub control_levels: Option<usize>,
+    /// Memory bound of the shared value-table cache, MiB [default: 512].
+    #[arg(long, env = "EMS_CACHE_MB")]
+    pub cache_mb: Option<usize>,
+    /// DP worker threads, 0 = one per core [default: 0].
+    #[arg(long, env = "EMS_WORKERS")]
+    pub workers: Option<usize>,
+    /// Most DP solves pending or running; beyond it plans get 503 + Retry-After [default: 8].
+    #[arg(long, env = "EMS_QUEUE_BOUND")]
+    pub queue_bound: Option<usize>,
+    /// Deadline of one request, ms [default: 10000].
+    #[arg(long, env = "EMS_REQUEST_TIMEOUT_MS")]
+    pub request_timeout_ms: Option<u64>,
+    /// shared (fleet value tables) or receding (a DP per request, as in the paper) [default: shared].
+    #[arg(long, env = "EMS_PLANNING", value_enum)]
+    pub planning: Option<PlanningMode>,
+    /// Largest request body, bytes [default: 4194304].
+    #[arg(long, env = "EMS_BODY_LIMIT_BYTES")]
+    pub body_limit_bytes: Option<usize>,
+    /// Longest accepted route, 1 Hz samples [default: 14401].
+    #[arg(long, env = "EMS_MAX_ROUTE_SAMPLES")]
+    pub max_route_samples: Option<usize>,
+    /// Planning horizon, s [default: 1200].
+    #[arg(long, env = "EMS_HORIZON_S")]
+    pub horizon_s: Option<usize>,
+    /// PLF bucket width of the shared cache [default: 0.02].
+    #[arg(long, env = "EMS_PLF_BUCKET")]
+    pub plf_bucket: Option<f64>,
+    /// SOH bucket width of the shared cache [default: 0.01].
+    #[arg(long, env = "EMS_SOH_BUCKET")]
+    pub soh_bucket: Option<f64>,
+    /// Battery-SOC bucket width of the shared cache [default: 0.05].
+    #[arg(long, env = "EMS_SOC_BAT_BUCKET")]
+    pub soc_bat_bucket: Option<f64>,
+    /// Test hook: sleep this long in every DP solve, ms [default: 0].
+    #[arg(long, env = "EMS_TEST_SOLVE_DELAY_MS", hide = true)]
+    pub test_solve_delay_ms: Option<u64>,
+}
+
+impl Args {
+    /// Resolves the final configuration (see the module doc for precedence) and validates it.
+    pub fn resolve(&self) -> anyhow::Result<Config> {
+        let mut c = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading config file {}", path.display()))?;
+                toml::from_str::<Config>(&text)
+                    .with_context(|| format!("parsing config file {}", path.display()))?
+            }
+            None => Config::default(),
+        };
+        macro_rules! take {
+            ($($f:ident),*) => { $( if let Some(v) = self.$f.clone() { c.$f = v; } )* };
+        }
+        take!(
+            bind,
+            line,
+            plf_kind,
+            soc_sc_points,
+            control_levels,
+            cache_mb,
+            workers,
+            queue_bound,
+            request_timeout_ms,
+            planning,
+            body_limit_bytes,
+            max_route_samples,
+            horizon_s,
+            plf_bucket,
+            soh_bucket,
+            soc_bat_bucket,
+            test_solve_delay_ms
+        );
+        if self.data_dir.is_some() {
+            c.data_dir = self.data_dir.clone();
+        }
+        if self.routes_dir.is_some() {
+            c.routes_dir = self.routes_dir.clone();
+        }
+        if self.model.is_some() {
+            c.model = self.model.clone();
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_match_spec() {
+        let c = Config::default();
+        c.validate().unwrap();
+        assert_eq!(c.bind.to_string(), "0.0.0.0:8080");
+        assert_eq!(c.dp_config(), ems_dp::DpConfig::default());
+    }
+
+    #[test]
+    fn flags_override_the_toml_file() {
+        let dir = std::env::temp_dir().join(format!("ems-cloud-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.toml");
+        std::fs::write(
+            &path,
+            "cache_mb = 7\nqueue_bound = 3\nplanning = \"receding\"\n",
+        )
+        .unwrap();
+        let args = Args {
+            config: Some(path),
+            queue_bound: Some(5),
+            ..Args::default()
+        };
+        let c = args.resolve().unwrap();
+        assert_eq!(
+            (c.cache_mb, c.queue_bound, c.planning),
+            (7, 5, PlanningMode::Receding)
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn an_even_control_grid_is_rejected() {
+        let c = Config {
+            control_levels: 40,
+            ..Config::default()
+        };
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("control_levels"));
+    }
+}

@@ -1,0 +1,142 @@
+//! Prometheus metrics of the service (`GET /metrics`, OpenMetrics text).
+//!
+//! Counters are plain atomics inside prometheus-client types, so the planner
+//! and tests can read them directly (e.g. "two buses caused one solve").
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{exponential_buckets, Histogram};
+use prometheus_client::registry::Registry;
+
+/// Labels of the request counter.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct RequestLabels {
+    /// The matched route template, e.g. `/v1/routes/{id}`.
+    pub route: String,
+    pub method: String,
+    pub status: String,
+}
+
+/// Every metric the service exports.
+#[derive(Debug)]
+pub struct Metrics {
+    registry: Registry,
+    pub requests: Family<RequestLabels, Counter>,
+    /// Wall time of a successful `POST /v1/plan`, s.
+    pub plan_latency_s: Histogram,
+    /// Wall time of one DP backward pass, s.
+    pub dp_solve_s: Histogram,
+    pub dp_solves: Counter,
+    pub cache_hits: Counter,
+    pub cache_misses: Counter,
+    pub cache_evictions: Counter,
+    pub cache_bytes: Gauge,
+    /// Solves holding a queue permit (waiting for a worker or running).
+    pub queue_depth: Gauge,
+    /// Solves running on a worker now.
+    pub solves_in_flight: Gauge,
+    pub rejected_overload: Counter,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Metrics {
+    /// Creates and registers every metric.
+    pub fn new() -> Self {
+        let mut registry = Registry::with_prefix("ems");
+        let requests = Family::<RequestLabels, Counter>::default();
+        let plan_latency_s = Histogram::new(exponential_buckets(0.0005, 2.0, 16));
+        let dp_solve_s = Histogram::new(exponential_buckets(0.001, 2.0, 16));
+        let m = Self {
+            requests,
+            plan_latency_s,
+            dp_solve_s,
+            dp_solves: Counter::default(),
+            cache_hits: Counter::default(),
+            cache_misses: Counter::default(),
+            cache_evictions: Counter::default(),
+            cache_bytes: Gauge::default(),
+            queue_depth: Gauge::default(),
+            solves_in_flight: Gauge::default(),
+            rejected_overload: Counter::default(),
+            registry: Registry::default(),
+        };
+        registry.register(
+            "http_requests",
+            "HTTP requests by route template, method and status",
+            m.requests.clone(),
+        );
+        registry.register(
+            "plan_latency_seconds",
+            "Wall time of successful plan requests",
+            m.plan_latency_s.clone(),
+        );
+        registry.register(
+            "dp_solve_seconds",
+            "Wall time of one DP backward pass",
+            m.dp_solve_s.clone(),
+        );
+        registry.register("dp_solves", "DP backward passes run", m.dp_solves.clone());
+        registry.register(
+            "table_cache_hits",
+            "Plans that reused a shared value table",
+            m.cache_hits.clone(),
+        );
+        registry.register(
+            "table_cache_misses",
+            "Plans that had to solve a value table",
+            m.cache_misses.clone(),
+        );
+        registry.register(
+            "table_cache_evictions",
+            "Value tables evicted for memory",
+            m.cache_evictions.clone(),
+        );
+        registry.register(
+            "table_cache_bytes",
+            "Memory held by cached value tables",
+            m.cache_bytes.clone(),
+        );
+        registry.register(
+            "dp_queue_depth",
+            "DP solves pending or running",
+            m.queue_depth.clone(),
+        );
+        registry.register(
+            "dp_solves_in_flight",
+            "DP solves running on a worker",
+            m.solves_in_flight.clone(),
+        );
+        registry.register(
+            "rejected_overload",
+            "Plans answered 503 because the solve queue was full",
+            m.rejected_overload.clone(),
+        );
+        Self { registry, ..m }
+    }
+
+    /// OpenMetrics text of every metric.
+    pub fn encode(&self) -> String {
+        let mut out = String::new();
+        // Writing into a String cannot fail.
+        let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
+        out
+    }
+
+    /// Counts one answered request.
+    pub fn count_request(&self, route: &str, method: &str, status: u16) {
+        self.requests
+            .get_or_create(&RequestLabels {
+                route: route.to_owned(),
+                method: method.to_owned(),
+                status: status.to_string(),
+            })
+            .inc();
+    }
+}

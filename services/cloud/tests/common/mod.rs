@@ -1,0 +1,129 @@
+//! Test harness: the service in-process on an ephemeral loopback port.
+
+#![allow(dead_code)]
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use ems_cloud::{AppState, Config, ConstantPlf};
+use serde_json::{json, Value};
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+/// A running service and a client for it.
+pub struct TestServer {
+    pub addr: SocketAddr,
+    pub client: reqwest::Client,
+    pub state: Arc<AppState>,
+    shutdown: Option<oneshot::Sender<()>>,
+    pub handle: Option<JoinHandle<anyhow::Result<()>>>,
+}
+
+/// A small DP grid so that a full-trip solve takes milliseconds.
+pub fn small_config() -> Config {
+    Config {
+        bind: "127.0.0.1:0".parse().unwrap(),
+        soc_sc_points: 111,
+        control_levels: 41,
+        workers: 2,
+        ..Config::default()
+    }
+}
+
+impl TestServer {
+    /// Starts `config` with a constant PLF of 0.5 (ready at once).
+    pub async fn start(config: Config) -> Self {
+        Self::start_with(config, true).await
+    }
+
+    /// Starts `config`; with `ready` false no PLF model is installed.
+    pub async fn start_with(config: Config, ready: bool) -> Self {
+        let state = AppState::new(config).expect("valid test config");
+        if ready {
+            state.set_predictor(Arc::new(ConstantPlf {
+                plf: 0.5,
+                name: "constant 0.5".into(),
+            }));
+        }
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (tx, rx) = oneshot::channel::<()>();
+        let handle = tokio::spawn(ems_cloud::serve_state(
+            state.clone(),
+            listener,
+            async move {
+                let _ = rx.await;
+            },
+        ));
+        Self {
+            addr,
+            client: reqwest::Client::new(),
+            state,
+            shutdown: Some(tx),
+            handle: Some(handle),
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{}", self.addr, path)
+    }
+
+    /// POSTs JSON; returns status, headers and the JSON body.
+    pub async fn post(&self, path: &str, body: &Value) -> (u16, reqwest::header::HeaderMap, Value) {
+        let r = self
+            .client
+            .post(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        let headers = r.headers().clone();
+        let v = r.json::<Value>().await.unwrap_or(Value::Null);
+        (status, headers, v)
+    }
+
+    pub async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self.client.get(self.url(path)).send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json::<Value>().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn metrics_text(&self) -> String {
+        self.client
+            .get(self.url("/metrics"))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
+    }
+
+    /// Asks for graceful shutdown and waits for the server to return.
+    pub async fn stop(mut self) -> anyhow::Result<()> {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        self.handle.take().unwrap().await.unwrap()
+    }
+
+    pub fn trigger_shutdown(&mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+    }
+}
+
+/// A valid plan request on the default route.
+pub fn plan_request(bus: &str, position_s: f64, soc_sc: f64) -> Value {
+    json!({
+        "bus_id": bus,
+        "route_id": "synthetic-1",
+        "trip_start": "2014-11-03T08:00:00+08:00",
+        "position_s": position_s,
+        "soc_bat": 0.6,
+        "soc_sc": soc_sc,
+        "soh": 0.9
+    })
+}

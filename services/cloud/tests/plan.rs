@@ -1,0 +1,376 @@
+//! Plans over HTTP: round trip, fleet sharing, modes, saturation, shutdown.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{plan_request, small_config, TestServer};
+use ems_cloud::{Config, PlanningMode};
+use serde_json::{json, Value};
+
+fn floats(v: &Value, key: &str) -> Vec<f64> {
+    v[key]
+        .as_array()
+        .unwrap_or_else(|| panic!("{key} missing"))
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+fn assert_valid_plan(v: &Value, expected_steps: usize) {
+    let dem = floats(v, "p_demand_ref_w");
+    let bat = floats(v, "p_bat_ref_w");
+    let sc = floats(v, "p_sc_ref_w");
+    let soc = floats(v, "soc_sc_ref");
+    assert_eq!(dem.len(), expected_steps);
+    assert_eq!(
+        (bat.len(), sc.len(), soc.len()),
+        (dem.len(), dem.len(), dem.len() + 1)
+    );
+    for k in 0..dem.len() {
+        assert!(
+            (bat[k] + sc[k] - dem[k]).abs() <= 1e-6 * dem[k].abs().max(1.0),
+            "step {k}: {} + {} != {}",
+            bat[k],
+            sc[k],
+            dem[k]
+        );
+    }
+    for (k, s) in soc.iter().enumerate() {
+        assert!(
+            (0.50..=1.00).contains(s),
+            "soc_sc_ref[{k}] = {s} outside the window"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_round_trip_balances_power_and_keeps_soc_sc_in_the_window() {
+    let srv = TestServer::start(small_config()).await;
+    let (status, _, v) = srv
+        .post("/v1/plan", &plan_request("bus-1", 100.7, 0.8))
+        .await;
+    assert_eq!(status, 200, "{v}");
+    assert_valid_plan(&v, 1200);
+    assert_eq!(v["start_position_s"], 100.0);
+    assert_eq!(v["valid_for_s"], 60.0);
+    assert_eq!(v["dt_s"], 1.0);
+    assert_eq!(v["predicted_plf"], 0.5);
+    assert_eq!(v["plf_source"], "predicted");
+    assert_eq!(v["rule_source"], "fitted");
+    assert_eq!(v["rule"]["soc_sc_low"], 0.51);
+    assert_eq!(v["rule"]["soc_sc_high"], 0.99);
+    assert!(v["rule"]["slope"].as_f64().unwrap().is_finite());
+    assert_eq!(v["solver"]["mode"], "shared");
+    assert_eq!(v["solver"]["soc_sc_points"], 111);
+    assert_eq!(v["solver"]["horizon_steps"], 1314);
+    let c = &v["cost"];
+    let sum = c["aging_usd"].as_f64().unwrap()
+        + c["electric_usd"].as_f64().unwrap()
+        + c["penalty_usd"].as_f64().unwrap();
+    assert!((sum - c["total_usd"].as_f64().unwrap()).abs() < 1e-9);
+
+    // Near the trip's end the horizon is clipped.
+    let (status, _, v) = srv
+        .post("/v1/plan", &plan_request("bus-1", 1300.0, 0.8))
+        .await;
+    assert_eq!(status, 200, "{v}");
+    assert_valid_plan(&v, 14);
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn observed_plf_replaces_the_prediction() {
+    let srv = TestServer::start(small_config()).await;
+    let mut req = plan_request("bus-1", 0.0, 0.8);
+    req["observed_plf"] = json!(0.9);
+    let (status, _, v) = srv.post("/v1/plan", &req).await;
+    assert_eq!(status, 200, "{v}");
+    assert_eq!(v["plf_source"], "observed");
+    assert_eq!(v["predicted_plf"], 0.5);
+    assert!((v["solver"]["plf_planned"].as_f64().unwrap() - 0.9).abs() < 1e-9);
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_buses_in_the_same_condition_cause_one_solve() {
+    let srv = TestServer::start(Config {
+        test_solve_delay_ms: 300,
+        ..small_config()
+    })
+    .await;
+    // Concurrent: the second waits on the first one's solve.
+    let (ra, rb) = (
+        plan_request("bus-a", 10.0, 0.80),
+        plan_request("bus-b", 250.0, 0.72),
+    );
+    let (a, b) = tokio::join!(srv.post("/v1/plan", &ra), srv.post("/v1/plan", &rb));
+    assert_eq!((a.0, b.0), (200, 200), "{} / {}", a.2, b.2);
+    // Later: an immediate hit. SOH 0.902 falls in the same 0.01 bucket.
+    let mut req = plan_request("bus-c", 500.0, 0.9);
+    req["soh"] = json!(0.902);
+    let (status, _, c) = srv.post("/v1/plan", &req).await;
+    assert_eq!(status, 200);
+    assert_eq!(c["solver"]["table_reused"], true);
+    let reused = [&a.2, &b.2]
+        .iter()
+        .filter(|v| v["solver"]["table_reused"] == true)
+        .count();
+    assert_eq!(reused, 1, "exactly one of the concurrent pair solved");
+    assert_eq!(srv.state.metrics.dp_solves.get(), 1);
+    let text = srv.metrics_text().await;
+    assert!(text.contains("ems_dp_solves_total 1"), "{text}");
+    assert!(text.contains("ems_table_cache_hits_total 2"), "{text}");
+    assert!(text.contains("ems_table_cache_misses_total 1"), "{text}");
+    // A different condition solves again.
+    let mut req = plan_request("bus-d", 0.0, 0.8);
+    req["soh"] = json!(0.5);
+    assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
+    assert_eq!(srv.state.metrics.dp_solves.get(), 2);
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn receding_mode_answers_the_same_shape() {
+    let srv = TestServer::start(Config {
+        planning: PlanningMode::Receding,
+        ..small_config()
+    })
+    .await;
+    let (status, _, v) = srv
+        .post("/v1/plan", &plan_request("bus-1", 60.0, 0.75))
+        .await;
+    assert_eq!(status, 200, "{v}");
+    assert_valid_plan(&v, 1200);
+    assert_eq!(v["solver"]["mode"], "receding");
+    assert_eq!(v["solver"]["horizon_steps"], 1200);
+    assert_eq!(v["solver"]["table_reused"], false);
+    // Every receding plan is a solve of its own.
+    assert_eq!(
+        srv.post("/v1/plan", &plan_request("bus-2", 60.0, 0.75))
+            .await
+            .0,
+        200
+    );
+    assert_eq!(srv.state.metrics.dp_solves.get(), 2);
+    srv.stop().await.unwrap();
+}
+
+async fn wait_for_queue_depth(srv: &TestServer, depth: i64) {
+    for _ in 0..500 {
+        if srv.state.metrics.queue_depth.get() >= depth {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    panic!("the queue never reached depth {depth}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_answers_503_with_retry_after_at_once() {
+    let srv = std::sync::Arc::new(
+        TestServer::start(Config {
+            queue_bound: 1,
+            test_solve_delay_ms: 1500,
+            ..small_config()
+        })
+        .await,
+    );
+    let s2 = srv.clone();
+    let held =
+        tokio::spawn(async move { s2.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await });
+    wait_for_queue_depth(&srv, 1).await;
+    // Another condition needs another solve: refused immediately.
+    let mut req = plan_request("bus-b", 0.0, 0.8);
+    req["soh"] = json!(0.4);
+    let t0 = std::time::Instant::now();
+    let (status, headers, v) = srv.post("/v1/plan", &req).await;
+    assert!(
+        t0.elapsed() < Duration::from_millis(1000),
+        "the refusal must not wait for the queue"
+    );
+    assert_eq!(status, 503, "{v}");
+    assert_eq!(v["error"]["code"], "overloaded");
+    assert_eq!(headers.get("retry-after").unwrap(), "1");
+    // The held one completes normally.
+    let (status, _, _) = held.await.unwrap();
+    assert_eq!(status, 200);
+    assert!(srv
+        .metrics_text()
+        .await
+        .contains("ems_rejected_overload_total 1"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_passed_deadline_answers_504_json() {
+    let srv = TestServer::start(Config {
+        request_timeout_ms: 100,
+        test_solve_delay_ms: 600,
+        ..small_config()
+    })
+    .await;
+    let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await;
+    assert_eq!(status, 504, "{v}");
+    assert_eq!(v["error"]["code"], "deadline_exceeded");
+    // The solve was not wasted: it finishes and fills the cache for the next bus.
+    tokio::time::sleep(Duration::from_millis(900)).await;
+    let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-b", 0.0, 0.8)).await;
+    assert_eq!(status, 200, "{v}");
+    assert_eq!(v["solver"]["table_reused"], true);
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn graceful_shutdown_finishes_the_plan_in_flight() {
+    let mut srv = TestServer::start(Config {
+        test_solve_delay_ms: 800,
+        ..small_config()
+    })
+    .await;
+    let client = srv.client.clone();
+    let url = srv.url("/v1/plan");
+    let in_flight = tokio::spawn(async move {
+        let r = client
+            .post(url)
+            .json(&plan_request("bus-a", 0.0, 0.8))
+            .send()
+            .await
+            .unwrap();
+        (r.status().as_u16(), r.json::<Value>().await.unwrap())
+    });
+    wait_for_queue_depth(&srv, 1).await;
+    srv.trigger_shutdown();
+    let (status, v) = in_flight.await.unwrap();
+    assert_eq!(status, 200, "{v}");
+    assert_valid_plan(&v, 1200);
+    let handle = srv.handle.take().unwrap();
+    tokio::time::timeout(Duration::from_secs(5), handle)
+        .await
+        .expect("server stops")
+        .unwrap()
+        .unwrap();
+    // No longer accepting.
+    assert!(reqwest::get(srv.url("/healthz")).await.is_err());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replacing_a_route_invalidates_its_tables() {
+    let srv = TestServer::start(small_config()).await;
+    let speeds: Vec<f64> = (0..400)
+        .map(|k| 8.0 * (1.0 - ((k as f64) / 30.0).cos()).max(0.0))
+        .collect();
+    let r = srv
+        .client
+        .put(srv.url("/v1/routes/loop-7"))
+        .json(&json!({ "speed_mps": speeds }))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let v: Value = r.json().await.unwrap();
+    assert_eq!(
+        (v["version"].as_u64(), v["samples"].as_u64()),
+        (Some(1), Some(400))
+    );
+    let mut req = plan_request("bus-1", 5.0, 0.8);
+    req["route_id"] = json!("loop-7");
+    let (status, _, p) = srv.post("/v1/plan", &req).await;
+    assert_eq!(status, 200, "{p}");
+    assert_valid_plan(&p, 399 - 5);
+    assert_eq!(srv.state.metrics.dp_solves.get(), 1);
+
+    // CSV replacement: version 2, and the next plan solves anew.
+    let mut csv = String::from("time_s,speed_mps\n");
+    for k in 0..300 {
+        csv.push_str(&format!("{k},{}\n", 5.0 + 4.0 * ((k as f64) / 20.0).sin()));
+    }
+    let r = srv
+        .client
+        .put(srv.url("/v1/routes/loop-7"))
+        .header("content-type", "text/csv")
+        .body(csv)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.json::<Value>().await.unwrap()["version"], 2);
+    let (status, _, p) = srv.post("/v1/plan", &req).await;
+    assert_eq!(status, 200);
+    assert_eq!(p["solver"]["table_reused"], false);
+    assert_valid_plan(&p, 299 - 5);
+    assert_eq!(srv.state.metrics.dp_solves.get(), 2);
+
+    let (status, list) = srv.get("/v1/routes").await;
+    assert_eq!(status, 200);
+    assert_eq!(list["routes"].as_array().unwrap().len(), 2);
+    let (status, detail) = srv.get("/v1/routes/loop-7").await;
+    assert_eq!(status, 200);
+    assert_eq!(detail["speed_mps"].as_array().unwrap().len(), 300);
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn readiness_waits_for_the_model_and_health_does_not() {
+    let srv = TestServer::start_with(small_config(), false).await;
+    assert_eq!(srv.get("/healthz").await.0, 200);
+    assert_eq!(srv.get("/readyz").await.0, 503);
+    let (status, headers, v) = srv.post("/v1/plan", &plan_request("bus-1", 0.0, 0.8)).await;
+    assert_eq!(status, 503);
+    assert_eq!(v["error"]["code"], "not_ready");
+    assert!(headers.contains_key("retry-after"));
+    srv.state
+        .set_predictor(std::sync::Arc::new(ems_cloud::ConstantPlf {
+            plf: 0.3,
+            name: "c".into(),
+        }));
+    let (status, v) = srv.get("/readyz").await;
+    assert_eq!((status, v["model"].as_str()), (200, Some("c")));
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn predict_answers_one_plf_per_time() {
+    let srv = TestServer::start(small_config()).await;
+    let (status, _, v) = srv
+        .post(
+            "/v1/predict",
+            &json!({"route_id": "synthetic-1", "times": ["2014-11-03T08:00:00+08:00", "2014-11-03T13:00:00+08:00"]}),
+        )
+        .await;
+    assert_eq!(status, 200, "{v}");
+    assert_eq!(v["predictions"].as_array().unwrap().len(), 2);
+    assert_eq!(v["predictions"][1]["plf"], 0.5);
+    let (status, _, v) = srv
+        .post(
+            "/v1/predict",
+            &json!({"route_id": "synthetic-1", "times": ["2014-11-03T08:00:00+08:00", "noon"]}),
+        )
+        .await;
+    assert_eq!(status, 422);
+    assert_eq!(v["error"]["field"], "times[1]");
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_gbdt_trained_at_start_makes_the_service_ready() {
+    let mut config = small_config();
+    config.plf_kind = ems_cloud::PlfKind::Gbdt;
+    let state = ems_cloud::AppState::new(config).unwrap();
+    state.train_predictor().await.unwrap();
+    let p = state.predictor().unwrap();
+    let at = chrono::NaiveDate::from_ymd_opt(2014, 11, 3)
+        .unwrap()
+        .and_hms_opt(8, 0, 0)
+        .unwrap();
+    let peak = p.predict("synthetic-1", at).unwrap();
+    let night = p
+        .predict("synthetic-1", at.date().and_hms_opt(23, 0, 0).unwrap())
+        .unwrap();
+    assert!((0.0..=1.0).contains(&peak) && (0.0..=1.0).contains(&night));
+    // A date beyond the history uses a climatological stand-in, not an error.
+    let future = chrono::NaiveDate::from_ymd_opt(2027, 3, 2)
+        .unwrap()
+        .and_hms_opt(17, 0, 0)
+        .unwrap();
+    assert!((0.0..=1.0).contains(&p.predict("synthetic-1", future).unwrap()));
+}
