@@ -1,0 +1,1 @@
+//! Manifest checks live in `tests/manifests.rs`; this crate has no code of its own.

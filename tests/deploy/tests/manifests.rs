@@ -1,0 +1,313 @@
+//! The deployment files must agree with the code, which is the source of truth:
+//! ports, probe paths and `EMS_*` variable names. Every YAML file must parse.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use clap::CommandFactory;
+
+fn deploy_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy")
+}
+
+fn yaml_files() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![deploy_dir()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if matches!(p.extension().and_then(|e| e.to_str()), Some("yaml" | "yml")) {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// All documents of all YAML files.
+fn documents() -> Vec<(PathBuf, serde_yaml::Value)> {
+    let mut docs = Vec::new();
+    for f in yaml_files() {
+        let text = std::fs::read_to_string(&f).unwrap();
+        for d in serde_yaml::Deserializer::from_str(&text) {
+            let v = serde_yaml::Value::deserialize(d)
+                .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            docs.push((f.clone(), v));
+        }
+    }
+    docs
+}
+
+use serde::Deserialize as _;
+
+/// The `EMS_*` variables the cloud's command line reads.
+fn cloud_env_vars() -> BTreeSet<String> {
+    ems_cloud::Args::command()
+        .get_arguments()
+        .filter_map(|a| a.get_env().map(|e| e.to_string_lossy().into_owned()))
+        .collect()
+}
+
+fn cloud_port() -> u16 {
+    ems_cloud::Config::default().bind.port()
+}
+
+fn find<'a>(
+    docs: &'a [(PathBuf, serde_yaml::Value)],
+    kind: &str,
+    name: &str,
+) -> &'a serde_yaml::Value {
+    docs.iter()
+        .map(|(_, d)| d)
+        .find(|d| d["kind"].as_str() == Some(kind) && d["metadata"]["name"].as_str() == Some(name))
+        .unwrap_or_else(|| panic!("no {kind} named {name} in deploy/"))
+}
+
+#[test]
+fn every_yaml_file_parses() {
+    let docs = documents();
+    assert!(
+        docs.len() >= 6,
+        "expected the k8s manifests and compose file, found {} documents",
+        docs.len()
+    );
+}
+
+#[test]
+fn cloud_deployment_matches_the_code() {
+    let docs = documents();
+    let dep = find(&docs, "Deployment", "ems-cloud");
+    let c = &dep["spec"]["template"]["spec"]["containers"][0];
+    let port = c["ports"][0]["containerPort"].as_u64().unwrap();
+    assert_eq!(
+        port,
+        u64::from(cloud_port()),
+        "containerPort vs Config::default().bind"
+    );
+    assert_eq!(
+        c["readinessProbe"]["httpGet"]["path"].as_str(),
+        Some("/readyz")
+    );
+    assert_eq!(
+        c["livenessProbe"]["httpGet"]["path"].as_str(),
+        Some("/healthz")
+    );
+    let known = cloud_env_vars();
+    for e in c["env"].as_sequence().unwrap() {
+        let name = e["name"].as_str().unwrap();
+        assert!(
+            known.contains(name),
+            "deployment sets {name}, which ems-cloud does not read; it reads {known:?}"
+        );
+        if name == "EMS_BIND" {
+            let v = e["value"].as_str().unwrap();
+            assert!(
+                v.ends_with(&format!(":{port}")),
+                "EMS_BIND {v} vs containerPort {port}"
+            );
+        }
+    }
+    // Graceful termination must outlast the longest request.
+    let grace = dep["spec"]["template"]["spec"]["terminationGracePeriodSeconds"]
+        .as_u64()
+        .unwrap();
+    let timeout_ms = ems_cloud::Config::default().request_timeout_ms;
+    assert!(
+        grace * 1000 > timeout_ms,
+        "grace {grace} s vs request timeout {timeout_ms} ms"
+    );
+    assert!(
+        c["resources"]["requests"]["cpu"].as_str().is_some()
+            && c["resources"]["limits"]["memory"].as_str().is_some()
+    );
+    // The Service, HPA and PDB point at it.
+    let svc = find(&docs, "Service", "ems-cloud");
+    let labels = &dep["spec"]["template"]["metadata"]["labels"];
+    for (k, v) in svc["spec"]["selector"].as_mapping().unwrap() {
+        assert_eq!(
+            &labels[k], v,
+            "Service selector does not match the pod labels"
+        );
+    }
+    let target = &svc["spec"]["ports"][0]["targetPort"];
+    assert!(target.as_str() == Some("http") || target.as_u64() == Some(port));
+    let hpa = find(&docs, "HorizontalPodAutoscaler", "ems-cloud");
+    assert_eq!(
+        hpa["spec"]["scaleTargetRef"]["name"].as_str(),
+        Some("ems-cloud")
+    );
+    let pdb = find(&docs, "PodDisruptionBudget", "ems-cloud");
+    for (k, v) in pdb["spec"]["selector"]["matchLabels"].as_mapping().unwrap() {
+        assert_eq!(&labels[k], v, "PDB selector does not match the pod labels");
+    }
+}
+
+#[test]
+fn cloud_dockerfile_matches_the_code() {
+    let text = std::fs::read_to_string(deploy_dir().join("Dockerfile.cloud")).unwrap();
+    let port = cloud_port();
+    assert!(
+        text.contains(&format!("EXPOSE {port}")),
+        "Dockerfile.cloud must EXPOSE {port}"
+    );
+    assert!(text.contains("HEALTHCHECK") && text.contains("/healthz"));
+    assert!(
+        text.lines()
+            .any(|l| l.trim_start().starts_with("USER ") && !l.contains("root")),
+        "runs as non-root"
+    );
+    let known = cloud_env_vars();
+    for l in text.lines().filter(|l| l.trim_start().starts_with("ENV ")) {
+        let name = l.trim_start()[4..].split('=').next().unwrap().trim();
+        assert!(
+            known.contains(name),
+            "Dockerfile sets {name}, which ems-cloud does not read"
+        );
+    }
+}
+
+/// The `EMS_*` variables `ems-bus fleet` reads.
+fn fleet_env_vars() -> BTreeSet<String> {
+    let cmd = ems_bus::cli::Cli::command();
+    let fleet = cmd
+        .find_subcommand("fleet")
+        .expect("ems-bus has a fleet subcommand");
+    fleet
+        .get_arguments()
+        .filter_map(|a| a.get_env().map(|e| e.to_string_lossy().into_owned()))
+        .collect()
+}
+
+fn env_list(container: &serde_yaml::Value) -> Vec<(String, String)> {
+    container["env"]
+        .as_sequence()
+        .map(|s| {
+            s.iter()
+                .map(|e| {
+                    (
+                        e["name"].as_str().unwrap().to_string(),
+                        e["value"].as_str().unwrap_or_default().to_string(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn dockerfile_env(text: &str) -> Vec<(String, String)> {
+    // ENV lines may continue with backslashes: join them first.
+    let joined = text.replace("\\\n", " ");
+    joined
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix("ENV "))
+        .flat_map(|rest| {
+            rest.split_whitespace()
+                .map(str::to_string)
+                .collect::<Vec<_>>()
+        })
+        .filter_map(|kv| {
+            kv.split_once('=')
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn bus_dockerfile_matches_the_code() {
+    let text = std::fs::read_to_string(deploy_dir().join("Dockerfile.bus")).unwrap();
+    let known = fleet_env_vars();
+    let env = dockerfile_env(&text);
+    assert!(!env.is_empty());
+    for (k, _) in &env {
+        assert!(
+            known.contains(k),
+            "Dockerfile.bus sets {k}, which `ems-bus fleet` does not read; it reads {known:?}"
+        );
+    }
+    let health = env
+        .iter()
+        .find(|(k, _)| k == "EMS_HEALTH_BIND")
+        .map(|(_, v)| v.clone())
+        .expect("EMS_HEALTH_BIND");
+    let port = health.rsplit(':').next().unwrap();
+    assert!(
+        text.contains(&format!("EXPOSE {port}")),
+        "EXPOSE must match EMS_HEALTH_BIND {health}"
+    );
+    assert!(
+        text.contains(&format!("127.0.0.1:{port}/healthz")),
+        "HEALTHCHECK must probe /healthz on {port}"
+    );
+    assert!(text
+        .lines()
+        .any(|l| l.trim_start().starts_with("USER ") && !l.contains("root")));
+    assert!(text.contains("\"fleet\""), "the image runs the fleet");
+}
+
+#[test]
+fn compose_wires_the_fleet_to_the_cloud() {
+    let text = std::fs::read_to_string(deploy_dir().join("compose.yaml")).unwrap();
+    let doc: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    let cloud = &doc["services"]["ems-cloud"];
+    let fleet = &doc["services"]["fleet"];
+    let cloud_env = cloud_env_vars();
+    for (k, _) in cloud["environment"].as_mapping().unwrap() {
+        let k = k.as_str().unwrap();
+        assert!(cloud_env.contains(k), "compose ems-cloud sets unknown {k}");
+    }
+    let fleet_env = fleet_env_vars();
+    for (k, _) in fleet["environment"].as_mapping().unwrap() {
+        let k = k.as_str().unwrap();
+        assert!(fleet_env.contains(k), "compose fleet sets unknown {k}");
+    }
+    let port = cloud_port();
+    let server = fleet["environment"]["EMS_SERVER"].as_str().unwrap();
+    assert_eq!(server, format!("http://ems-cloud:{port}"));
+    let probe = cloud["healthcheck"]["test"]
+        .as_sequence()
+        .unwrap()
+        .last()
+        .unwrap()
+        .as_str()
+        .unwrap();
+    assert!(probe.ends_with(&format!(":{port}/readyz")), "{probe}");
+}
+
+#[test]
+fn fleet_job_targets_the_service() {
+    let docs = documents();
+    let job = find(&docs, "Job", "ems-fleet");
+    let c = &job["spec"]["template"]["spec"]["containers"][0];
+    let known = fleet_env_vars();
+    let env = env_list(c);
+    for (k, _) in &env {
+        assert!(
+            known.contains(k),
+            "fleet Job sets {k}, which `ems-bus fleet` does not read"
+        );
+    }
+    let svc = find(&docs, "Service", "ems-cloud");
+    let svc_port = svc["spec"]["ports"][0]["port"].as_u64().unwrap();
+    let server = env
+        .iter()
+        .find(|(k, _)| k == "EMS_SERVER")
+        .map(|(_, v)| v.clone())
+        .unwrap();
+    assert_eq!(server, format!("http://ems-cloud:{svc_port}"));
+    // The routes ConfigMap is mounted where EMS_ROUTES_DIR points.
+    let dep = find(&docs, "Deployment", "ems-cloud");
+    let cc = &dep["spec"]["template"]["spec"]["containers"][0];
+    let dir = env_list(cc)
+        .into_iter()
+        .find(|(k, _)| k == "EMS_ROUTES_DIR")
+        .map(|(_, v)| v)
+        .unwrap();
+    let mounts = cc["volumeMounts"].as_sequence().unwrap();
+    assert!(mounts
+        .iter()
+        .any(|m| m["mountPath"].as_str() == Some(dir.as_str())));
+    find(&docs, "ConfigMap", "ems-routes");
+}

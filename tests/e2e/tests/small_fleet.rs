@@ -1,0 +1,62 @@
+//! A small fleet against the cloud: every request answered, no errors, and the
+//! JSON report has the documented shape.
+
+use ems_bus::{run_fleet, FleetConfig};
+use ems_e2e::{short_route, small_config, TestCloud};
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_small_fleet_runs_without_errors() {
+    let mut cloud = TestCloud::start(
+        small_config(),
+        vec![("short-9".into(), short_route(9, 400.0))],
+    )
+    .await
+    .unwrap();
+    let cfg = FleetConfig {
+        server: cloud.url(),
+        buses: 6,
+        routes: vec!["short-9".into()],
+        time_scale: 100.0,
+        duration_s: 180.0,
+        progress: false,
+        ..FleetConfig::default()
+    };
+    let report = run_fleet(cfg).await.unwrap();
+    cloud.stop().await.unwrap();
+
+    assert_eq!(report.errors.total(), 0, "{:?}", report.errors);
+    assert_eq!(report.buses, 6);
+    // Three polls per bus in 180 s, one more for each trip that ended and began again.
+    assert!(report.plans >= 18, "{report}");
+    assert!(report.plans_per_s > 0.0);
+    assert!(report.latency_ms.p50 > 0.0 && report.latency_ms.p50 <= report.latency_ms.p99);
+    assert!(report.latency_ms.p99 <= report.latency_ms.max);
+    assert!(
+        report.soc_sc_min >= 0.5 - 1e-9 && report.soc_sc_max <= 1.0,
+        "{report}"
+    );
+    assert!(report.cost_usd_mean > 0.0 && report.cost_usd_mean.is_finite());
+    let simulated: f64 = report.trips.iter().map(|t| t.to_s - t.from_s).sum();
+    assert_eq!(
+        simulated,
+        6.0 * 180.0,
+        "every bus drives its whole duration"
+    );
+
+    let json = serde_json::to_value(&report).unwrap();
+    for key in [
+        "buses",
+        "duration_s",
+        "plans",
+        "plans_per_s",
+        "latency_ms",
+        "errors",
+        "fallback_s_total",
+        "cost_usd_mean",
+        "soc_sc_min",
+        "soc_sc_max",
+    ] {
+        assert!(json.get(key).is_some(), "missing {key}: {json}");
+    }
+    assert_eq!(json.as_object().unwrap().len(), 10);
+}
