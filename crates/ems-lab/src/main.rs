@@ -3,6 +3,7 @@
 //! real data given by path.
 
 mod bench;
+mod demo;
 mod plots;
 mod predictors;
 mod reproduce;
@@ -22,6 +23,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole system in one command: cloud service + virtual fleet over HTTP, then the paper-style comparison and plots.
+    Demo(demo::DemoArgs),
     /// Reproduce the paper's EMS results: Table 4 rules, aging and loading effects, §4.5 comparison.
     Reproduce(reproduce::ReproduceArgs),
     /// Time the DP backward pass (default grid and 201 x 201, one thread and all cores).
@@ -33,6 +36,7 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => demo::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Predictors(args) => predictors::run(args),

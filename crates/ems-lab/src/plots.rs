@@ -109,3 +109,50 @@ pub fn strategy_figure(path: &Path, title: &str, runs: &[(&str, &StrategyResult)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
+
+/// Writes the PLF of one day, true and predicted, against the hour.
+pub fn plf_figure(path: &Path, title: &str, hours: &[(u8, f64, f64)]) -> Result<()> {
+    let root = SVGBackend::new(path, (900, 450)).into_drawing_area();
+    root.fill(&WHITE)
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..24f64, 0f64..105f64)
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("hour of day")
+        .y_desc("PLF (%)")
+        .draw()
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    let series = [
+        ("true", COLORS[0], 1usize),
+        ("predicted (GBDT)", COLORS[1], 2usize),
+    ];
+    for (name, color, col) in series {
+        let pts: Vec<(f64, f64)> = hours
+            .iter()
+            .map(|&(h, t, p)| (f64::from(h) + 0.5, 100.0 * if col == 1 { t } else { p }))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+        chart
+            .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, color.filled())))
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

@@ -251,33 +251,38 @@ fn print_tables(r: &ReproduceReport) {
         r.aging_effect.cost_planned_right_usd, r.aging_effect.cost_planned_wrong_usd, r.aging_effect.extra_cost_pct);
     for c in &r.comparison {
         println!("\nComparison (§4.5): true PLF {:.0} %, predicted {:.0} %  (costs settled to SOC_sc 80 %)", c.true_plf * 100.0, c.predicted_plf * 100.0);
+        print_comparison(c);
+    }
+}
+
+/// The §4.5 table of one comparison (settled costs, split, SOC, C-rate, vs optimal).
+pub(crate) fn print_comparison(c: &ComparisonReport) {
+    println!(
+        "{:>13} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>10}",
+        "strategy",
+        "cost USD",
+        "raw USD",
+        "aging",
+        "electric",
+        "penalty",
+        "end SOCsc",
+        "peak C",
+        "vs DP (%)"
+    );
+    for s in &c.results {
+        let t = s.raw + s.settlement;
         println!(
-            "{:>13} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>10}",
-            "strategy",
-            "cost USD",
-            "raw USD",
-            "aging",
-            "electric",
-            "penalty",
-            "end SOCsc",
-            "peak C",
-            "vs DP (%)"
+            "{:>13} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>7.3} {:>+10.3}",
+            s.strategy.name(),
+            s.settled_usd,
+            s.raw.total_usd(),
+            t.aging_usd,
+            t.electric_usd,
+            t.penalty_usd,
+            s.end_soc_sc,
+            s.peak_c_rate,
+            c.vs_optimal_pct(s)
         );
-        for s in &c.results {
-            let t = s.raw + s.settlement;
-            println!(
-                "{:>13} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>7.3} {:>+10.3}",
-                s.strategy.name(),
-                s.settled_usd,
-                s.raw.total_usd(),
-                t.aging_usd,
-                t.electric_usd,
-                t.penalty_usd,
-                s.end_soc_sc,
-                s.peak_c_rate,
-                c.vs_optimal_pct(s)
-            );
-        }
     }
 }
 
