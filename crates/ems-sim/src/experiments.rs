@@ -4,11 +4,11 @@
 use hess_model::{BusModel, DriveCycle};
 use serde::{Deserialize, Serialize};
 
-use crate::plant::PlantState;
 use crate::strategies::{
     open_loop_run, plan_full_trip, rule_table, run_strategy, RulePoint, Scenario, SimConfig,
     SimError, Strategy, StrategyResult,
 };
+use ems_plant::PlantState;
 
 /// The cycle a report is about.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -17,10 +17,9 @@
 //! back to its start SOC at a fixed power from (or into) the battery.
 
 pub mod experiments;
-mod plant;
 mod strategies;
 
-pub use plant::{Plant, PlantState, StepRecord, TimeSeries};
+pub use ems_plant::{Plant, PlantState, StepRecord, TimeSeries};
 pub use strategies::{
     nominal_rule, open_loop_run, plan_full_trip, rule_table, run_strategy, settle, PlanningMode,
     RulePoint, Scenario, SimConfig, SimError, Strategy, StrategyResult,

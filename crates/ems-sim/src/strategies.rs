@@ -6,7 +6,7 @@ use ems_onboard::{pure_rule, ControllerConfig, OnboardController, Reference, Rul
 use hess_model::{BusModel, DriveCycle, StageCost};
 use serde::{Deserialize, Serialize};
 
-use crate::plant::{Plant, PlantState, TimeSeries};
+use ems_plant::{Plant, PlantState, TimeSeries};
 
 /// Why a simulation could not run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -195,61 +195,25 @@ impl StrategyResult {
     ) -> Self {
         let settlement = settle(plant, target_soc_sc, cfg.settle_power_w);
         let raw = plant.total();
-        let s = plant.series();
-        let fold = |init: f64, f: fn(f64, f64) -> f64| s.soc_sc.iter().copied().fold(init, f);
+        let (soc_sc_min, soc_sc_max) = plant.soc_sc_range();
         Self {
             strategy,
             raw,
             settlement,
             settled_usd: raw.total_usd() + settlement.total_usd(),
             end_soc_sc: plant.state().soc_sc,
-            soc_sc_min: fold(f64::INFINITY, f64::min),
-            soc_sc_max: fold(f64::NEG_INFINITY, f64::max),
+            soc_sc_min,
+            soc_sc_max,
             peak_c_rate: plant.peak_c_rate(),
             unserved_j: plant.unserved_j(),
             plans,
             rule,
-            series: s.clone(),
+            series: plant.series().cloned().unwrap_or_default(),
         }
     }
 }
 
-/// Cost of bringing the supercapacitor from the plant's SOC back to `target`
-/// at `power_w`, with the battery supplying (or absorbing) it while the bus
-/// stands, priced with the same cost model. The plant itself is not changed.
-pub fn settle(plant: &Plant, target: f64, power_w: f64) -> StageCost {
-    let mut p = plant.clone();
-    let start = p.total();
-    let sc = p.model().supercap.clone();
-    // A 20 kW settlement moves SOC_sc by < 0.1 % a second; 100 000 steps is a
-    // generous bound that also stops a run whose target cannot be reached.
-    for _ in 0..100_000 {
-        let x = p.state().soc_sc;
-        let gap = target - x;
-        if gap.abs() < 1e-9 {
-            break;
-        }
-        // Power that would close the gap exactly in one step, capped at `power_w`.
-        let i_exact = -gap / (sc.soc_per_coulomb() * 1.0);
-        let p_exact = sc.power_w(x, i_exact);
-        let p_sc = if p_exact.abs() <= power_w {
-            p_exact
-        } else {
-            power_w.copysign(p_exact)
-        };
-        let before = x;
-        p.step(0.0, -p_sc, p_sc);
-        if (p.state().soc_sc - before).abs() < 1e-15 {
-            break; // limits allow no progress
-        }
-    }
-    let end = p.total();
-    StageCost {
-        aging_usd: end.aging_usd - start.aging_usd,
-        electric_usd: end.electric_usd - start.electric_usd,
-        penalty_usd: end.penalty_usd - start.penalty_usd,
-    }
-}
+pub use ems_plant::settle;
 
 /// Solves a full-trip DP on `demand` from `start` and rolls it out.
 pub fn plan_full_trip(
@@ -291,7 +255,7 @@ pub fn open_loop_run(
     cfg: &SimConfig,
     strategy: Strategy,
 ) -> StrategyResult {
-    let mut plant = Plant::new(model.clone(), start, q_loss_actual, cfg.dp.dt_s);
+    let mut plant = Plant::new(model.clone(), start, q_loss_actual, cfg.dp.dt_s).recording();
     for (&d, &p_sc) in actual_demand.iter().zip(p_sc_plan_w) {
         apply_sc_power(&mut plant, d, p_sc);
     }
@@ -379,7 +343,7 @@ pub fn run_strategy(
         .demand_profile_w(&scenario.cycle, scenario.true_plf);
     let n = actual.len();
     let target = scenario.start.soc_sc;
-    let mut plant = Plant::new(model.clone(), scenario.start, q_loss, cfg.dp.dt_s);
+    let mut plant = Plant::new(model.clone(), scenario.start, q_loss, cfg.dp.dt_s).recording();
     match strategy {
         Strategy::BatteryOnly => {
             for &d in &actual {

@@ -1,0 +1,390 @@
+//! The virtual HESS of one bus: the *actual* battery and supercapacitor states,
+//! integrated from the currents the commanded powers draw, and the cost they
+//! accumulate.
+//!
+//! One plant serves both the in-process simulation (`ems-sim`) and the vehicle
+//! binary (`ems-bus`), so a bus trip against the cloud and a simulation of it
+//! are priced by the same code. It depends only on the physics and on the
+//! onboard controller's `PowerLimits` type, never on the solver.
+
+use ems_onboard::PowerLimits;
+use hess_model::{BusModel, StageCost};
+use serde::{Deserialize, Serialize};
+
+/// The measured state of the stores.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlantState {
+    /// Battery SOC (fraction).
+    pub soc_bat: f64,
+    /// Supercapacitor SOC (fraction of V_max).
+    pub soc_sc: f64,
+}
+
+/// One simulated step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Actual demand, W.
+    pub p_demand_w: f64,
+    /// Battery power, W.
+    pub p_bat_w: f64,
+    /// Supercapacitor power, W.
+    pub p_sc_w: f64,
+    /// Demand neither store could serve (traction limited / friction braking), W.
+    pub p_unserved_w: f64,
+    /// Battery pack current, A.
+    pub i_bat_a: f64,
+    /// Cost of the step, USD.
+    pub cost: StageCost,
+}
+
+/// 1 Hz time series of a run, for tables and plots.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimeSeries {
+    /// Actual demand, W.
+    pub p_demand_w: Vec<f64>,
+    /// Battery power, W.
+    pub p_bat_w: Vec<f64>,
+    /// Supercapacitor power, W.
+    pub p_sc_w: Vec<f64>,
+    /// Battery SOC at each step boundary (one more than the powers).
+    pub soc_bat: Vec<f64>,
+    /// Supercapacitor SOC at each step boundary.
+    pub soc_sc: Vec<f64>,
+    /// Cumulative cost after each step, USD.
+    pub cumulative_cost_usd: Vec<f64>,
+}
+
+/// The actual stores of one bus.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    model: BusModel,
+    state: PlantState,
+    age_factor: f64,
+    dt_s: f64,
+    total: StageCost,
+    peak_c_rate: f64,
+    unserved_j: f64,
+    soc_sc_min: f64,
+    soc_sc_max: f64,
+    sc_hard_window: (f64, f64),
+    series: Option<TimeSeries>,
+}
+
+impl Plant {
+    /// A plant at `state` with a battery of capacity loss `q_loss` (fraction),
+    /// stepped every `dt_s` seconds. It records no time series (see [`Self::recording`]).
+    pub fn new(model: BusModel, state: PlantState, q_loss: f64, dt_s: f64) -> Self {
+        let age_factor = model.cost.aging().age_factor(q_loss);
+        // Every strategy gets the same usable supercapacitor window: the physical
+        // floor (50 %) and the DP's planning ceiling (99 %). Letting a controller
+        // use 99-100 % that the DP may not would compare unequal stores.
+        let sc_hard_window = (
+            model.supercap.params().soc_min,
+            model
+                .sc_soft_window()
+                .1
+                .min(model.supercap.params().soc_max),
+        );
+        Self {
+            model,
+            state,
+            age_factor,
+            dt_s,
+            total: StageCost::default(),
+            peak_c_rate: 0.0,
+            unserved_j: 0.0,
+            soc_sc_min: state.soc_sc,
+            soc_sc_max: state.soc_sc,
+            sc_hard_window,
+            series: None,
+        }
+    }
+
+    /// The same plant, recording a 1 Hz [`TimeSeries`] of every step.
+    pub fn recording(mut self) -> Self {
+        self.series = Some(TimeSeries {
+            soc_bat: vec![self.state.soc_bat],
+            soc_sc: vec![self.state.soc_sc],
+            ..Default::default()
+        });
+        self
+    }
+
+    /// The bus model.
+    pub fn model(&self) -> &BusModel {
+        &self.model
+    }
+
+    /// Present state.
+    pub fn state(&self) -> PlantState {
+        self.state
+    }
+
+    /// Cost so far, USD.
+    pub fn total(&self) -> StageCost {
+        self.total
+    }
+
+    /// Highest battery C-rate seen.
+    pub fn peak_c_rate(&self) -> f64 {
+        self.peak_c_rate
+    }
+
+    /// Energy neither store could serve, J.
+    pub fn unserved_j(&self) -> f64 {
+        self.unserved_j
+    }
+
+    /// Lowest and highest SOC_sc seen, start state included.
+    pub fn soc_sc_range(&self) -> (f64, f64) {
+        (self.soc_sc_min, self.soc_sc_max)
+    }
+
+    /// The recorded series (empty unless built with [`Self::recording`]).
+    pub fn series(&self) -> Option<&TimeSeries> {
+        self.series.as_ref()
+    }
+
+    /// The supercapacitor SOC window the hard limits enforce (fractions).
+    pub fn sc_hard_window(&self) -> (f64, f64) {
+        self.sc_hard_window
+    }
+
+    /// Hard power limits for the next step, W: the battery's current limits at
+    /// its SOC, the supercapacitor's current limit and hard window.
+    pub fn limits(&self) -> PowerLimits {
+        let (bmin, bmax) = self
+            .model
+            .battery
+            .operating_point(self.state.soc_bat)
+            .power_limits_w();
+        let (lo, hi) = self.sc_hard_window;
+        let (smin, smax) = self
+            .model
+            .supercap
+            .power_limits_w(self.state.soc_sc, self.dt_s, lo, hi);
+        PowerLimits {
+            p_bat_min_w: bmin,
+            p_bat_max_w: bmax,
+            p_sc_min_w: smin,
+            p_sc_max_w: smax,
+        }
+    }
+
+    /// Applies one step: `p_demand_w` at the DC bus, `p_bat_w` and `p_sc_w` as
+    /// commanded (positive = discharging). The powers are clamped to
+    /// [`Self::limits`] (a plant cannot exceed its physics); what does not fit
+    /// is counted as unserved.
+    pub fn step(&mut self, p_demand_w: f64, p_bat_w: f64, p_sc_w: f64) -> StepRecord {
+        let lim = self.limits();
+        let p_sc = p_sc_w.clamp(lim.p_sc_min_w, lim.p_sc_max_w);
+        let p_bat = p_bat_w.clamp(lim.p_bat_min_w, lim.p_bat_max_w);
+        let unserved = p_demand_w - p_bat - p_sc;
+        let dt = self.dt_s;
+        let m = &self.model;
+        let op = m.battery.operating_point(self.state.soc_bat);
+        // Within the limits both currents exist; the limit current stands in
+        // only if rounding put the power a hair outside.
+        let i_bat = op.current_a(p_bat).unwrap_or(if p_bat > 0.0 {
+            op.max_discharge_current_a
+        } else {
+            -op.max_charge_current_a
+        });
+        let i_sc = m.supercap.current_a(self.state.soc_sc, p_sc).unwrap_or(0.0);
+        let soc_sc = m.supercap.next_soc(self.state.soc_sc, i_sc, dt);
+        let soc_bat = m.battery.next_soc(self.state.soc_bat, i_bat, dt);
+        let cost = m.cost.stage(
+            i_bat,
+            op.resistance_for(p_bat),
+            i_sc,
+            m.supercap.resistance_ohm(),
+            self.age_factor,
+            dt,
+            soc_sc,
+            // The plant is judged on the physical window (50-100 %); the DP's
+            // tighter soft window (50-99 %) is a planning margin, not a fault.
+            (m.supercap.params().soc_min, m.supercap.params().soc_max),
+            soc_bat,
+            m.bat_window(),
+        );
+        self.state = PlantState { soc_bat, soc_sc };
+        self.total += cost;
+        self.peak_c_rate = self.peak_c_rate.max(m.battery.c_rate(i_bat));
+        self.unserved_j += unserved.abs() * dt;
+        self.soc_sc_min = self.soc_sc_min.min(soc_sc);
+        self.soc_sc_max = self.soc_sc_max.max(soc_sc);
+        if let Some(s) = &mut self.series {
+            s.p_demand_w.push(p_demand_w);
+            s.p_bat_w.push(p_bat);
+            s.p_sc_w.push(p_sc);
+            s.soc_bat.push(soc_bat);
+            s.soc_sc.push(soc_sc);
+            s.cumulative_cost_usd.push(self.total.total_usd());
+        }
+        StepRecord {
+            p_demand_w,
+            p_bat_w: p_bat,
+            p_sc_w: p_sc,
+            p_unserved_w: unserved,
+            i_bat_a: i_bat,
+            cost,
+        }
+    }
+}
+
+/// Cost of bringing the supercapacitor from the plant's SOC back to `target`
+/// at `power_w` (W) from (or into) the battery while the bus stands, priced
+/// with the same cost model (SPEC.md §4.5 "settled" cost). The plant itself is
+/// not changed.
+pub fn settle(plant: &Plant, target: f64, power_w: f64) -> StageCost {
+    let mut p = plant.clone();
+    p.series = None;
+    let start = p.total();
+    let sc = p.model().supercap.clone();
+    // A 20 kW settlement moves SOC_sc by < 0.1 % a second: this bound is
+    // generous and also stops a run whose target cannot be reached.
+    for _ in 0..100_000 {
+        let x = p.state().soc_sc;
+        let gap = target - x;
+        if gap.abs() < 1e-9 {
+            break;
+        }
+        // Power that would close the gap exactly in one step, capped at `power_w`.
+        let i_exact = -gap / (sc.soc_per_coulomb() * p.dt_s);
+        let p_exact = sc.power_w(x, i_exact);
+        let p_sc = if p_exact.abs() <= power_w {
+            p_exact
+        } else {
+            power_w.copysign(p_exact)
+        };
+        let before = x;
+        p.step(0.0, -p_sc, p_sc);
+        if (p.state().soc_sc - before).abs() < 1e-15 {
+            break; // the limits allow no progress
+        }
+    }
+    let end = p.total();
+    StageCost {
+        aging_usd: end.aging_usd - start.aging_usd,
+        electric_usd: end.electric_usd - start.electric_usd,
+        penalty_usd: end.penalty_usd - start.penalty_usd,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plant(soc_sc: f64) -> Plant {
+        let model = BusModel::default();
+        let q = model.cost.aging().q_loss_from_soh(1.0);
+        Plant::new(
+            model,
+            PlantState {
+                soc_bat: 0.6,
+                soc_sc,
+            },
+            q,
+            1.0,
+        )
+    }
+
+    #[test]
+    fn discharging_the_supercap_lowers_its_soc_and_costs_money() {
+        let mut p = plant(0.8);
+        let c = p.step(60_000.0, 20_000.0, 40_000.0).cost;
+        assert!(p.state().soc_sc < 0.8);
+        assert!(p.state().soc_bat < 0.6);
+        assert!(c.total_usd() > 0.0);
+        assert_eq!(p.soc_sc_range().0, p.state().soc_sc);
+    }
+
+    #[test]
+    fn the_hard_window_keeps_the_supercap_above_half() {
+        let mut p = plant(0.505);
+        for _ in 0..20 {
+            p.step(300_000.0, 0.0, 300_000.0);
+        }
+        assert!(p.state().soc_sc >= 0.5 - 1e-9, "{}", p.state().soc_sc);
+        assert!(p.unserved_j() > 0.0);
+    }
+
+    #[test]
+    fn settling_a_drained_supercap_costs_more_than_none() {
+        let mut p = plant(0.8);
+        for _ in 0..30 {
+            p.step(80_000.0, 0.0, 80_000.0);
+        }
+        let s = settle(&p, 0.8, 20_000.0);
+        assert!(s.total_usd() > 0.0);
+        assert_eq!(settle(&plant(0.8), 0.8, 20_000.0).total_usd(), 0.0);
+    }
+}
+
+#[cfg(test)]
+mod series_tests {
+    use super::*;
+
+    #[test]
+    fn a_recording_plant_keeps_one_sample_per_step_and_balances_power() {
+        let model = BusModel::default();
+        let mut p = Plant::new(
+            model,
+            PlantState {
+                soc_bat: 0.6,
+                soc_sc: 0.8,
+            },
+            2e-5,
+            1.0,
+        )
+        .recording();
+        for k in 0..10 {
+            let d = 50_000.0 * (k as f64 - 4.0);
+            let r = p.step(d, 0.5 * d, 0.5 * d);
+            assert!((r.p_bat_w + r.p_sc_w + r.p_unserved_w - d).abs() < 1e-9);
+        }
+        let s = p.series().unwrap();
+        assert_eq!(s.p_bat_w.len(), 10);
+        assert_eq!(s.soc_sc.len(), 11);
+        assert_eq!(
+            *s.cumulative_cost_usd.last().unwrap(),
+            p.total().total_usd()
+        );
+        assert!(Plant::new(
+            BusModel::default(),
+            PlantState {
+                soc_bat: 0.6,
+                soc_sc: 0.8
+            },
+            2e-5,
+            1.0
+        )
+        .series()
+        .is_none());
+    }
+
+    #[test]
+    fn hard_window_is_the_physical_floor_and_the_planning_ceiling() {
+        let p = Plant::new(
+            BusModel::default(),
+            PlantState {
+                soc_bat: 0.6,
+                soc_sc: 0.8,
+            },
+            2e-5,
+            1.0,
+        );
+        assert_eq!(p.sc_hard_window(), (0.50, 0.99));
+        // At the ceiling the supercapacitor may not charge.
+        let top = Plant::new(
+            BusModel::default(),
+            PlantState {
+                soc_bat: 0.6,
+                soc_sc: 0.99,
+            },
+            2e-5,
+            1.0,
+        );
+        assert!(top.limits().p_sc_min_w.abs() < 1e-6);
+    }
+}
