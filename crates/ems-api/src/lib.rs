@@ -21,6 +21,9 @@ pub const API_PREFIX: &str = "/v1";
 /// How long a plan is meant to be followed before the bus asks again, s (paper §3.2: re-planned every 60 s).
 pub const PLAN_VALID_FOR_S: f64 = 60.0;
 
+/// Default charge-sustaining SOC_sc target (SPEC.md: every trip starts at 0.80).
+pub const DEFAULT_SOC_SC_TARGET: f64 = 0.80;
+
 /// Planning horizon of one plan, s (paper §3.2.1).
 pub const PLAN_HORIZON_S: usize = 1200;
 
@@ -47,6 +50,11 @@ pub struct PlanRequest {
     /// replaces the prediction for this plan (`plf_source` = `observed`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observed_plf: Option<f64>,
+    /// Charge-sustaining target: the SOC_sc the trip started with, fraction inside
+    /// the DP grid. Plans bring SOC_sc back towards it by the trip's end (SPEC.md);
+    /// default the service's target ([`DEFAULT_SOC_SC_TARGET`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub soc_sc_target: Option<f64>,
 }
 
 /// The linear rule `P_sc = slope·P_demand + intercept_w` the onboard controller

@@ -233,7 +233,7 @@ impl ValueTable {
                     + self
                         .model
                         .cost
-                        .bat_penalty_usd(self.soc_bat, self.model.bat_window()),
+                        .bat_penalty_usd(soc_bat_next, self.model.bat_window()),
             };
             plan.cost += cost;
             plan.steps.push(PlanStep {

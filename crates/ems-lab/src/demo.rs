@@ -179,6 +179,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 trip_date: date.to_string(),
                 utc_offset: "+08:00".into(),
                 actual_plf: (peak.0.min(offpeak.0), peak.0.max(offpeak.0)),
+                // Each trip carries the load counted at its hour.
+                actual_plf_by_hour: vec![
+                    (u32::from(args.peak_hour), peak.0),
+                    (u32::from(args.offpeak_hour), offpeak.0),
+                ],
                 join_under_way: false,
                 // New batteries, as in the comparison below, so the figures compare.
                 soh_choices: vec![1.0],

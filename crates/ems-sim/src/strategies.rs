@@ -89,9 +89,9 @@ pub enum PlanningMode {
 pub struct SimConfig {
     /// DP grid and weights.
     pub dp: DpConfig,
-    /// Planning horizon, s.
+    /// Planning horizon, s (= steps of the 1 Hz drive cycle).
     pub horizon_s: usize,
-    /// Re-plan period, s (the onboard controller follows each plan this long).
+    /// Re-plan period, s (= steps; the onboard controller follows each plan this long).
     pub replan_s: usize,
     /// Power of the post-trip supercapacitor settlement, W.
     pub settle_power_w: f64,
@@ -337,6 +337,18 @@ pub fn run_strategy(
             ),
         });
     }
+    // Horizons and re-plan periods count steps of the drive cycle; the DP must
+    // use the cycle's own step.
+    if (cfg.dp.dt_s - scenario.cycle.dt_s()).abs() > 1e-12 {
+        return Err(SimError::BadScenario {
+            field: "dp.dt_s",
+            reason: format!(
+                "{} s differs from the drive cycle's step {} s",
+                cfg.dp.dt_s,
+                scenario.cycle.dt_s()
+            ),
+        });
+    }
     let q_loss = model.cost.aging().q_loss_from_soh(scenario.soh);
     let actual = model
         .vehicle
@@ -357,7 +369,8 @@ pub fn run_strategy(
             let (table, _) = plan_full_trip(model, &actual, scenario.start, q_loss, cfg)?;
             // Feedback on the table: the optimal first control from the actual state.
             for (k, &d) in actual.iter().enumerate() {
-                let x = plant.state().soc_sc.clamp(table.soc_grid()[0], 1.0);
+                let grid = table.soc_grid();
+                let x = plant.state().soc_sc.clamp(grid[0], grid[grid.len() - 1]);
                 let first = table.roll_out(k, x, 1)?;
                 apply_sc_power(&mut plant, d, first.steps[0].p_sc_w);
             }
@@ -428,7 +441,7 @@ pub fn run_strategy(
                         })
                         .unwrap_or_else(|| ctrl.last_rule());
                     let reference = Reference {
-                        start_s: k as f64,
+                        start_s: k as f64 * cfg.dp.dt_s,
                         dt_s: cfg.dp.dt_s,
                         valid_for_s: cfg.replan_s as f64 * cfg.dp.dt_s,
                         p_demand_ref_w: plan.p_demand_w(),

@@ -18,6 +18,10 @@ pub enum CycleError {
     BadParameter { field: &'static str, reason: String },
 }
 
+/// Longest drive cycle accepted, samples at 1 Hz (about 11.6 days): a bound
+/// that keeps a hostile file from asking for gigabytes when it is resampled.
+pub const MAX_CYCLE_SAMPLES: usize = 1_000_000;
+
 /// A speed profile sampled at a fixed step. Speed `v[k]` holds over `[k, k+1)`;
 /// N speeds give N−1 steps (SPEC.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -108,6 +112,7 @@ impl DriveCycle {
         })?;
         let g_col = find("grade_rad");
         let (mut t, mut v, mut g) = (Vec::new(), Vec::new(), Vec::new());
+        let mut last_line = 1;
         for (idx, line) in lines {
             let lineno = idx + 1;
             let fields: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -160,9 +165,27 @@ impl DriveCycle {
             t.push(ti);
             v.push(vi);
             g.push(gi);
+            last_line = lineno;
+            if t.len() > MAX_CYCLE_SAMPLES {
+                return Err(CycleError::BadLine {
+                    line: lineno,
+                    reason: format!("more than {MAX_CYCLE_SAMPLES} rows"),
+                });
+            }
         }
         if t.len() < 2 {
             return Err(CycleError::TooFewRows { rows: t.len() });
+        }
+        // Resampling makes one sample a second: bound the span before allocating.
+        let span = t[t.len() - 1] - t[0];
+        if span >= MAX_CYCLE_SAMPLES as f64 {
+            return Err(CycleError::BadLine {
+                line: last_line,
+                reason: format!(
+                    "time_s spans {span} s; at most {} s (1 Hz samples) are accepted",
+                    MAX_CYCLE_SAMPLES - 1
+                ),
+            });
         }
         let uniform = t.windows(2).all(|w| ((w[1] - w[0]) - 1.0).abs() < 1e-9);
         let (v, g) = if uniform {
@@ -472,6 +495,18 @@ mod tests {
         assert_eq!(e, CycleError::MissingColumn { column: "time_s" });
         let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,1\n1\n").unwrap_err();
         assert!(matches!(e, CycleError::BadLine { line: 3, .. }), "{e}");
+    }
+
+    #[test]
+    fn a_huge_time_span_is_rejected_before_allocating() {
+        let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,0\n1e9,0\n").unwrap_err();
+        assert!(matches!(e, CycleError::BadLine { line: 3, .. }), "{e}");
+        assert!(e.to_string().contains("spans"), "{e}");
+        let e = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,0\n1e300,0\n").unwrap_err();
+        assert!(e.to_string().contains("spans"), "{e}");
+        // A long but sane file still resamples.
+        let c = DriveCycle::parse_csv("t", "time_s,speed_mps\n0,0\n7200,0\n").unwrap();
+        assert_eq!(c.steps(), 7200);
     }
 
     #[test]

@@ -79,21 +79,31 @@ impl Vehicle {
             .collect()
     }
 
-    /// Power demand with a PLF that changes along the trip (one value per step).
-    pub fn demand_profile_varying_w(&self, cycle: &DriveCycle, plf_per_step: &[f64]) -> Vec<f64> {
+    /// Power demand with a PLF that changes along the trip, W: one PLF per step
+    /// (`cycle.steps()` values), or `None` when the lengths differ.
+    pub fn demand_profile_varying_w(
+        &self,
+        cycle: &DriveCycle,
+        plf_per_step: &[f64],
+    ) -> Option<Vec<f64>> {
+        if plf_per_step.len() != cycle.steps() {
+            return None;
+        }
         let v = cycle.speed_mps();
         let g = cycle.grade_rad();
-        (0..cycle.steps().min(plf_per_step.len()))
-            .map(|k| {
-                self.demand_w(
-                    v[k],
-                    v[k + 1],
-                    0.5 * (g[k] + g[k + 1]),
-                    plf_per_step[k],
-                    cycle.dt_s(),
-                )
-            })
-            .collect()
+        Some(
+            (0..cycle.steps())
+                .map(|k| {
+                    self.demand_w(
+                        v[k],
+                        v[k + 1],
+                        0.5 * (g[k] + g[k + 1]),
+                        plf_per_step[k],
+                        cycle.dt_s(),
+                    )
+                })
+                .collect(),
+        )
     }
 }
 

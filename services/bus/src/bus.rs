@@ -56,6 +56,9 @@ pub struct BusConfig {
     pub send_observed_plf: bool,
     /// State of the stores at the start of the trip.
     pub start: PlantState,
+    /// Charge-sustaining SOC_sc target the cloud plans towards and the trip is
+    /// settled to; `None`: the trip's start SOC_sc (SPEC.md).
+    pub soc_sc_target: Option<f64>,
     /// Battery state of health (fraction; 1 = new).
     pub soh: f64,
     /// Trip position the bus starts at, s (a fleet joins trips under way).
@@ -92,6 +95,7 @@ impl Default for BusConfig {
                 soc_bat: 0.60,
                 soc_sc: 0.80,
             },
+            soc_sc_target: None,
             soh: 1.0,
             start_position_s: 0,
             max_duration_s: None,
@@ -110,6 +114,11 @@ impl Default for BusConfig {
 pub const MAX_TIME_SCALE: f64 = 10_000.0;
 
 impl BusConfig {
+    /// The charge-sustaining target in force: the configured one, else the trip's start SOC_sc.
+    pub fn target_soc_sc(&self) -> f64 {
+        self.soc_sc_target.unwrap_or(self.start.soc_sc)
+    }
+
     /// Checks every setting once; the message names the option (as on the command line).
     pub fn validate(&self) -> anyhow::Result<()> {
         let n = self.bus_id.chars().count();
@@ -371,6 +380,7 @@ impl Planner {
             soc_sc: t.soc_sc,
             soh: self.cfg.soh,
             observed_plf: self.cfg.send_observed_plf.then_some(self.cfg.actual_plf),
+            soc_sc_target: Some(self.cfg.target_soc_sc()),
         }
     }
 
@@ -612,7 +622,7 @@ pub async fn run_trip(
     planner.abort();
     probe.done.store(true, Ordering::Relaxed);
 
-    let settlement = settle(&plant, cfg.start.soc_sc, cfg.settle_power_w);
+    let settlement = settle(&plant, cfg.target_soc_sc(), cfg.settle_power_w);
     let raw = plant.total();
     let (soc_sc_min, soc_sc_max) = plant.soc_sc_range();
     Ok(BusReport {

@@ -154,7 +154,7 @@ pub struct FleetArgs {
     #[arg(long, value_name = "N", env = "EMS_SEED", default_value_t = 1)]
     pub seed: u64,
     /// Deadline of one plan request, wall milliseconds.
-    #[arg(long, value_name = "MS", env = "EMS_REQUEST_TIMEOUT_MS", default_value_t = 2_000, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "MS", env = "EMS_PLAN_TIMEOUT_MS", default_value_t = 2_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub request_timeout_ms: u64,
     /// Drive every schedule exactly (no traffic variation).
     #[arg(long)]

@@ -249,10 +249,17 @@ impl CloudClient {
             .await
             .map_err(|e| self.transport(e))?;
         let detail: RouteDetail = self.answer(resp).await?;
-        let grade = if detail.grade_rad.len() == detail.speed_mps.len() {
+        // A flat route may come without grades; any other length mismatch is a bad answer.
+        let grade = if detail.grade_rad.is_empty() {
+            vec![0.0; detail.speed_mps.len()]
+        } else if detail.grade_rad.len() == detail.speed_mps.len() {
             detail.grade_rad
         } else {
-            vec![0.0; detail.speed_mps.len()]
+            return Err(RequestError::InvalidAnswer(format!(
+                "route `{id}`: {} grades for {} speeds",
+                detail.grade_rad.len(),
+                detail.speed_mps.len()
+            )));
         };
         DriveCycle::new(id, detail.speed_mps, grade)
             .map_err(|e| RequestError::InvalidAnswer(format!("route `{id}`: {e}")))

@@ -43,6 +43,9 @@ pub struct FleetVariation {
     pub utc_offset: String,
     /// Actual load factor range.
     pub actual_plf: (f64, f64),
+    /// Actual load factor of the trips starting at an hour, where known (for
+    /// example from passenger counts); other hours draw from `actual_plf`.
+    pub actual_plf_by_hour: Vec<(u32, f64)>,
     /// Join the first trip at a random position (true) or at its start.
     pub join_under_way: bool,
 }
@@ -57,6 +60,7 @@ impl Default for FleetVariation {
             trip_date: "2014-11-03".into(),
             utc_offset: "+08:00".into(),
             actual_plf: (0.2, 0.9),
+            actual_plf_by_hour: Vec::new(),
             join_under_way: true,
         }
     }
@@ -147,6 +151,12 @@ impl FleetConfig {
         anyhow::ensure!(
             !v.soh_choices.is_empty() && v.soh_choices.iter().all(|s| (0.0..=1.0).contains(s)),
             "variation.soh_choices must be fractions in [0, 1], at least one"
+        );
+        anyhow::ensure!(
+            v.actual_plf_by_hour
+                .iter()
+                .all(|(h, p)| *h < 24 && p.is_finite() && (0.0..=1.0).contains(p)),
+            "variation.actual_plf_by_hour must pair hours 0..=23 with fractions in [0, 1]"
         );
         anyhow::ensure!(
             !v.trip_hours.is_empty() && v.trip_hours.iter().all(|h| *h < 24),
@@ -257,8 +267,23 @@ fn bus_config(cfg: &FleetConfig, i: usize, route_id: &str, steps: usize) -> BusC
         route_id: route_id.to_owned(),
         time_scale: cfg.time_scale,
         seed: rng.next_u64(),
-        actual_plf: rng.range(v.actual_plf.0, v.actual_plf.1),
+        actual_plf: {
+            // Draw either way, so a by-hour table does not shift the other draws.
+            let drawn = rng.range(v.actual_plf.0, v.actual_plf.1);
+            v.actual_plf_by_hour
+                .iter()
+                .find(|(h, _)| *h == hour)
+                .map_or(drawn, |&(_, p)| p)
+        },
         start,
+        // One charge-sustaining target for the whole fleet (the operator's), not
+        // each trip's start: buses start anywhere in `variation.soc_sc`, and
+        // back-to-back trips start where the last one ended.
+        soc_sc_target: Some(
+            cfg.bus
+                .soc_sc_target
+                .unwrap_or(ems_api::DEFAULT_SOC_SC_TARGET),
+        ),
         soh,
         start_position_s,
         ..cfg.trip_start(hour)
@@ -282,8 +307,17 @@ async fn drive(
         bus.max_duration_s = Some(left);
         let report = run_trip(&bus, &route, &client, stats.clone(), probe.clone()).await?;
         left -= report.to_s - report.from_s;
-        // The next trip: from the terminus, with the state this one ended in.
+        // The next trip: from the terminus, with the state this one ended in,
+        // starting when this one ended (the cloud predicts its load by hour).
         trip += 1;
+        if let Ok(t) = chrono::DateTime::parse_from_rfc3339(&bus.trip_start) {
+            let secs = (report.to_s - report.from_s).round() as i64;
+            if let Some(next) =
+                chrono::TimeDelta::try_seconds(secs).and_then(|d| t.checked_add_signed(d))
+            {
+                bus.trip_start = next.to_rfc3339();
+            }
+        }
         bus.start_position_s = 0;
         bus.start = PlantState {
             soc_bat: report.soc_bat_end.clamp(0.1, 0.9),

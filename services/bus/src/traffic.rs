@@ -69,6 +69,10 @@ impl TrafficParams {
 /// Below this speed, m/s, the bus counts as standing (as `DriveCycle::stops`).
 const STANDING_MPS: f64 = 0.1;
 
+/// Deceleration of the final stop when traffic made the trip longer than the
+/// schedule and it is cut to the schedule's length, m/s².
+const END_BRAKE_MPS2: f64 = 1.0;
+
 /// The actual speed profile of one trip on `route`, seeded by `seed`.
 ///
 /// Stops (runs of standing samples) are lengthened or shortened, moving samples
@@ -115,9 +119,23 @@ pub fn actual_cycle(route: &DriveCycle, traffic: &TrafficParams, seed: u64) -> D
             k += 1;
         }
     }
+    // Keep the schedule's length (the cloud plans by trip position): pad with
+    // standing, or cut — and then brake to a stop at the end, as the route does,
+    // instead of ending in motion.
+    let cut = speed.len() > n;
     speed.resize(n, 0.0);
     let last_grade = grade.last().copied().unwrap_or(0.0);
     grade.resize(n, last_grade);
+    if cut {
+        let mut allowed = 0.0;
+        for s in speed.iter_mut().rev() {
+            if *s <= allowed {
+                break;
+            }
+            *s = allowed;
+            allowed += END_BRAKE_MPS2;
+        }
+    }
     // Every sample is finite and >= 0 by construction; should the checked
     // constructor still refuse, drive the schedule rather than fail the trip.
     DriveCycle::new(format!("{}-actual-{seed}", route.name()), speed, grade)
@@ -164,6 +182,26 @@ mod tests {
         // The distance stays within the noise of the schedule.
         let ratio = a.distance_m() / r.distance_m();
         assert!((0.8..1.2).contains(&ratio), "{ratio}");
+    }
+
+    #[test]
+    fn a_trip_lengthened_by_long_stops_is_cut_and_still_ends_standing() {
+        let r = route();
+        // Every intermediate stop 30-60 s longer: the actual trip overruns the
+        // schedule and is cut to its length.
+        let t = TrafficParams {
+            stop_change_s: (30.0, 60.0),
+            ..Default::default()
+        };
+        for seed in 1..20 {
+            let a = actual_cycle(&r, &t, seed);
+            let v = a.speed_mps();
+            assert_eq!(v.len(), r.speed_mps().len());
+            assert_eq!(*v.last().unwrap(), 0.0, "seed {seed}: the trip ends moving");
+            // braking to the end never exceeds the end deceleration
+            let k = v.len() - 1;
+            assert!(v[k - 1] <= END_BRAKE_MPS2 + 1e-12 || v[k - 1] <= r.speed_mps()[k - 1] + 1e-9);
+        }
     }
 
     #[test]

@@ -4,7 +4,6 @@
 //! `cargo bench -p ems-cloud --bench plan_load` (prints the figures).
 
 #[path = "../tests/common/mod.rs"]
-#[allow(dead_code)]
 mod common;
 
 use std::sync::atomic::{AtomicUsize, Ordering};

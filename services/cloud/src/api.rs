@@ -65,6 +65,10 @@ impl AppState {
         let (lo, hi) = self.planner.soc_sc_range();
         let soc_sc = finite_in("soc_sc", req.soc_sc, lo, hi)?;
         let soh = finite_in("soh", req.soh, 0.0, 1.0)?;
+        let soc_sc_target = req
+            .soc_sc_target
+            .map(|t| finite_in("soc_sc_target", t, lo, hi))
+            .transpose()?;
         let observed = req
             .observed_plf
             .map(|p| finite_in("observed_plf", p, 0.0, 1.0))
@@ -104,6 +108,7 @@ impl AppState {
             soc_bat,
             soc_sc,
             soh,
+            soc_sc_target,
             plf,
             predicted_plf: predicted,
             plf_source,

@@ -22,6 +22,8 @@ pub struct TableKey {
     pub plf_bucket: i64,
     pub soh_bucket: i64,
     pub soc_bat_bucket: i64,
+    /// Charge-sustaining target bucket.
+    pub soc_sc_target_bucket: i64,
     /// Version of the PLF model whose prediction chose the bucket.
     pub model_version: u64,
 }
@@ -157,6 +159,7 @@ mod tests {
             plf_bucket: plf,
             soh_bucket: 100,
             soc_bat_bucket: 12,
+            soc_sc_target_bucket: 80,
             model_version: 1,
         }
     }

@@ -175,6 +175,16 @@ impl Config {
             self.soc_sc_target
         );
         anyhow::ensure!(
+            self.rule_soc_sc_low.is_finite()
+                && self.rule_soc_sc_high.is_finite()
+                && 0.0 <= self.rule_soc_sc_low
+                && self.rule_soc_sc_low < self.rule_soc_sc_high
+                && self.rule_soc_sc_high <= 1.0,
+            "rule_soc_sc_low {} / rule_soc_sc_high {} must satisfy 0 <= low < high <= 1",
+            self.rule_soc_sc_low,
+            self.rule_soc_sc_high
+        );
+        anyhow::ensure!(
             self.min_demand_std_w.is_finite() && self.min_demand_std_w >= 0.0,
             "min_demand_std_w must be >= 0"
         );
@@ -358,6 +368,20 @@ mod tests {
             (7, 5, PlanningMode::Receding)
         );
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn crossed_rule_guards_are_rejected() {
+        let c = Config {
+            rule_soc_sc_low: 0.99,
+            rule_soc_sc_high: 0.51,
+            ..Config::default()
+        };
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("rule_soc_sc_low"));
     }
 
     #[test]

@@ -41,6 +41,8 @@ pub struct PlanInput {
     pub soc_bat: f64,
     pub soc_sc: f64,
     pub soh: f64,
+    /// The bus's charge-sustaining target; `None`: the configured one.
+    pub soc_sc_target: Option<f64>,
     /// The PLF to plan for (observed if the bus sent one, else predicted).
     pub plf: f64,
     pub predicted_plf: f64,
@@ -72,6 +74,10 @@ pub struct Planner {
     rules: Mutex<HashMap<String, Rule>>,
     metrics: Arc<Metrics>,
 }
+
+/// Width of a charge-sustaining-target bucket of the shared cache (fraction of
+/// SOC_sc): targets 0.5 % apart share a table.
+const TARGET_BUCKET: f64 = 0.01;
 
 /// Width-`w` bucket index of `x` and its centre.
 fn bucket(x: f64, w: f64) -> (i64, f64) {
@@ -235,7 +241,14 @@ impl Planner {
         let (plf_b, plf_c) = bucket(input.plf, pw);
         let (soh_b, soh_c) = bucket(input.soh, hw);
         let (bat_b, bat_c) = bucket(input.soc_bat, bw);
+        let (lo, hi) = self.soc_sc_range();
+        let (tgt_b, tgt_c) = bucket(
+            input.soc_sc_target.unwrap_or(self.soc_sc_target),
+            TARGET_BUCKET,
+        );
+        let tgt_c = tgt_c.clamp(lo, hi);
         let key = TableKey {
+            soc_sc_target_bucket: tgt_b,
             route_id: input.route.id.clone(),
             route_version: input.route.version,
             plf_bucket: plf_b,
@@ -261,7 +274,7 @@ impl Planner {
                     flag.store(true, Ordering::Relaxed);
                     let (model, dp, metrics) =
                         (this.model.clone(), this.dp.clone(), this.metrics.clone());
-                    let target = this.soc_sc_target;
+                    let target = tgt_c;
                     let (plf, soh, soc_bat) = (
                         plf_c.clamp(0.0, 1.0),
                         soh_c.clamp(0.0, 1.0),
@@ -312,7 +325,7 @@ impl Planner {
         input: &PlanInput,
     ) -> Result<(Plan, Arc<SolvedTable>, f64), ApiError> {
         let (model, dp, metrics) = (self.model.clone(), self.dp.clone(), self.metrics.clone());
-        let target = self.soc_sc_target;
+        let target = input.soc_sc_target.unwrap_or(self.soc_sc_target);
         let route = input.route.clone();
         let (start, horizon) = (input.start_step, self.horizon);
         let (plf, soh, soc_bat, soc_sc) = (input.plf, input.soh, input.soc_bat, input.soc_sc);
@@ -420,7 +433,7 @@ impl Planner {
                 plf_planned: solved.plf,
                 soh_planned: solved.soh,
                 soc_bat_planned: solved.soc_bat,
-                soc_sc_target: self.soc_sc_target,
+                soc_sc_target: solved.table.soc_sc_target(),
             },
         }
     }

@@ -127,6 +127,20 @@ async fn two_buses_in_the_same_condition_cause_one_solve() {
     req["soh"] = json!(0.5);
     assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
     assert_eq!(srv.state.metrics.dp_solves.get(), 2);
+    // So does another charge-sustaining target; the same target again does not.
+    let mut req = plan_request("bus-e", 0.0, 0.7);
+    req["soc_sc_target"] = json!(0.7);
+    let (status, _, e) = srv.post("/v1/plan", &req).await;
+    assert_eq!(status, 200, "{e}");
+    assert_eq!(srv.state.metrics.dp_solves.get(), 3);
+    assert!(
+        (e["solver"]["soc_sc_target"].as_f64().unwrap() - 0.7).abs() < 1e-9,
+        "{e}"
+    );
+    req["bus_id"] = json!("bus-f");
+    req["soc_sc_target"] = json!(0.702);
+    assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
+    assert_eq!(srv.state.metrics.dp_solves.get(), 3);
     srv.stop().await.unwrap();
 }
 
@@ -213,7 +227,16 @@ async fn a_passed_deadline_answers_504_json() {
     assert_eq!(status, 504, "{v}");
     assert_eq!(v["error"]["code"], "deadline_exceeded");
     // The solve was not wasted: it finishes and fills the cache for the next bus.
-    tokio::time::sleep(Duration::from_millis(900)).await;
+    // Wait for it by watching the cache, bounded (no fixed sleep to race).
+    let t0 = std::time::Instant::now();
+    // The table is in its cell before the cache's byte count is updated.
+    while srv.state.metrics.cache_bytes.get() == 0 && t0.elapsed() < Duration::from_secs(30) {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(
+        srv.state.metrics.cache_bytes.get() > 0,
+        "the abandoned solve never filled the cache"
+    );
     let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-b", 0.0, 0.8)).await;
     assert_eq!(status, 200, "{v}");
     assert_eq!(v["solver"]["table_reused"], true);

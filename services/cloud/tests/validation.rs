@@ -40,6 +40,8 @@ async fn each_bad_plan_field_is_named() {
         ("soh", json!(-0.1), 422),
         ("soh", json!(2.0), 422),
         ("observed_plf", json!(1.2), 422),
+        ("soc_sc_target", json!(0.2), 422),
+        ("soc_sc_target", json!(f64::MAX), 422),
         ("soc_sc", json!("high"), 422),
         ("position_s", json!(null), 422),
     ];

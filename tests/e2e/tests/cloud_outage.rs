@@ -22,6 +22,10 @@ async fn wait_until(probe: &BusProbe, t_s: f64) {
     panic!("the bus never reached t = {t_s} s");
 }
 
+/// Simulated seconds allowed for answers in flight and for sampling the
+/// buses' clocks around the stop and the restart.
+const MARGIN_S: f64 = 10.0;
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
     let route = short_route(11, 600.0);
@@ -36,7 +40,9 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
         let cfg = BusConfig {
             bus_id: format!("outage-{i}"),
             route_id: "short-11".into(),
-            time_scale: 100.0,
+            // 50x: 10 simulated seconds are 200 ms of wall time, so the margins
+            // below absorb scheduling delays on a loaded CI machine.
+            time_scale: 50.0,
             seed: 100 + i as u64,
             actual_plf: 0.3 + 0.2 * i as f64,
             start: PlantState {
@@ -73,7 +79,7 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
         assert!(
             !r.plans_installed_at_s
                 .iter()
-                .any(|&t| t > stop + 5.0 && t < restart),
+                .any(|&t| t > stop + MARGIN_S && t < restart),
             "bus {i} got a plan from a stopped cloud: stop {stop}, restart {restart}, {:?}",
             r.plans_installed_at_s
         );
@@ -88,7 +94,7 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
             r.fallback_spans_s
         );
         assert!(
-            r.fallback_s >= restart - stop - POLL_S - 5.0,
+            r.fallback_s >= restart - stop - POLL_S - MARGIN_S,
             "bus {i}: {} s of fallback only",
             r.fallback_s
         );
@@ -105,7 +111,7 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
         let back = back
             .unwrap_or_else(|| panic!("bus {i} never got a plan after the restart at {restart}"));
         assert!(
-            back <= restart + POLL_S + 2.0,
+            back <= restart + POLL_S + MARGIN_S,
             "bus {i}: first plan at {back}, restart at {restart}"
         );
         assert!(

@@ -24,7 +24,9 @@ async fn a_bus_trip_costs_what_the_in_process_simulation_says() {
     let bus = BusConfig {
         bus_id: "e2e-1".into(),
         route_id: "short-7".into(),
-        time_scale: 50.0,
+        // 25x: a tick is 40 ms of wall time, ample for a cached plan even on a
+        // loaded 2-core CI machine.
+        time_scale: 25.0,
         actual_plf: 0.7,
         start: PlantState {
             soc_bat: 0.60,
@@ -32,7 +34,7 @@ async fn a_bus_trip_costs_what_the_in_process_simulation_says() {
         },
         soh: 1.0,
         traffic: TrafficParams::none(),
-        // At 50x a tick is 20 ms: wait up to 18 ms of it for each fresh plan.
+        // Wait up to 36 ms of a tick for each fresh plan.
         plan_grace_s: 0.9,
         ..BusConfig::default()
     };
@@ -48,6 +50,7 @@ async fn a_bus_trip_costs_what_the_in_process_simulation_says() {
         soc_sc: 0.8,
         soh: 1.0,
         observed_plf: None,
+        soc_sc_target: Some(0.8),
     };
     client.plan(&warm).await.expect("warm-up plan");
 

@@ -57,7 +57,7 @@ impl TestServer {
         ));
         Self {
             addr,
-            client: reqwest::Client::new(),
+            client: test_client(),
             state,
             shutdown: Some(tx),
             handle: Some(handle),
@@ -126,4 +126,14 @@ pub fn plan_request(bus: &str, position_s: f64, soc_sc: f64) -> Value {
         "soc_sc": soc_sc,
         "soh": 0.9
     })
+}
+
+/// A plain HTTP client for the tests. When the whole workspace is built, cargo
+/// unifies reqwest's features with `ems-bus`'s (`rustls-no-provider`), and
+/// reqwest then needs a process-wide rustls crypto provider before it can build
+/// a client; install the same one the bus installs (a no-op if one is set).
+pub fn test_client() -> reqwest::Client {
+    #[allow(deprecated)]
+    let _ = rustls::crypto::ring::default_provider().install_default();
+    reqwest::Client::new()
 }
