@@ -10,7 +10,7 @@ services:
     environment:
       EMS_BIND: "0.0.0.0:8080"
       EMS_PLANNING: shared
-      EMS_QUEUE_BOUND: "8"
+      EMS_QUEUE_BOUND: "32"
     ports:
       - "8080:8080"
     healthcheck:

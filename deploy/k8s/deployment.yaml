@@ -36,7 +36,7 @@ spec:
             - name: EMS_CACHE_MB
               value: "512"
             - name: EMS_QUEUE_BOUND
-              value: "8"
+              value: "32"
             - name: EMS_REQUEST_TIMEOUT_MS
               value: "10000"
             - name: EMS_PLANNING

@@ -114,6 +114,35 @@ impl TableCache {
         (evicted, inner.bytes)
     }
 
+    /// The solved table closest to `key` among those of the same route, route
+    /// version, model and target: nearest PLF bucket first, then battery SOC,
+    /// then SOH (the order of their effect on the optimal split: §4.2's loading
+    /// effect is large, §4.1's aging effect small). While `key`'s own table is
+    /// solved in the background, a roll-out from this one is a far better
+    /// reference than none — without a plan the bus runs the pure rule — and
+    /// the next poll gets the exact table.
+    pub fn nearest(&self, key: &TableKey) -> Option<Arc<SolvedTable>> {
+        let inner = self.lock();
+        inner
+            .slots
+            .iter()
+            .filter(|(k, _)| {
+                k.route_id == key.route_id
+                    && k.route_version == key.route_version
+                    && k.model_version == key.model_version
+                    && k.soc_sc_target_bucket == key.soc_sc_target_bucket
+            })
+            .filter_map(|(k, s)| s.cell.get().map(|t| (k, t)))
+            .min_by_key(|(k, _)| {
+                (
+                    (k.plf_bucket - key.plf_bucket).abs(),
+                    (k.soc_bat_bucket - key.soc_bat_bucket).abs(),
+                    (k.soh_bucket - key.soh_bucket).abs(),
+                )
+            })
+            .map(|(_, t)| t.clone())
+    }
+
     /// Forgets an empty cell whose solve failed, so the map does not grow with failures.
     pub fn forget_if_empty(&self, key: &TableKey) {
         let mut inner = self.lock();

@@ -125,7 +125,7 @@ impl Default for Config {
             control_levels: 201,
             cache_mb: 512,
             workers: 0,
-            queue_bound: 8,
+            queue_bound: 32,
             request_timeout_ms: 10_000,
             planning: PlanningMode::Shared,
             body_limit_bytes: 4 * 1024 * 1024,
@@ -255,7 +255,7 @@ pub struct Args {
     /// DP worker threads, 0 = one per core [default: 0].
     #[arg(long, env = "EMS_WORKERS")]
     pub workers: Option<usize>,
-    /// Most DP solves pending or running; beyond it plans get 503 + Retry-After [default: 8].
+    /// Most DP solves pending or running; beyond it plans get 503 + Retry-After [default: 32].
     #[arg(long, env = "EMS_QUEUE_BOUND")]
     pub queue_bound: Option<usize>,
     /// Deadline of one request, ms [default: 10000].

@@ -31,6 +31,8 @@ pub struct Metrics {
     pub dp_solves: Counter,
     pub cache_hits: Counter,
     pub cache_misses: Counter,
+    /// Plans answered from the nearest other condition's table while their own was solved.
+    pub cache_neighbour_hits: Counter,
     pub cache_evictions: Counter,
     pub cache_bytes: Gauge,
     /// Solves holding a queue permit (waiting for a worker or running).
@@ -60,6 +62,7 @@ impl Metrics {
             dp_solves: Counter::default(),
             cache_hits: Counter::default(),
             cache_misses: Counter::default(),
+            cache_neighbour_hits: Counter::default(),
             cache_evictions: Counter::default(),
             cache_bytes: Gauge::default(),
             queue_depth: Gauge::default(),
@@ -92,6 +95,11 @@ impl Metrics {
             "table_cache_misses",
             "Plans that had to solve a value table",
             m.cache_misses.clone(),
+        );
+        registry.register(
+            "table_cache_neighbour_hits",
+            "Plans answered from the nearest other condition's table while their own was solved",
+            m.cache_neighbour_hits.clone(),
         );
         registry.register(
             "table_cache_evictions",

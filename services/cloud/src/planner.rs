@@ -307,6 +307,15 @@ impl Planner {
             }
             r
         });
+        // The nearest solved table of the route answers now; this key's own
+        // table is solved in the background (the task above runs on even when
+        // not awaited), so a condition seen for the first time costs no bus a
+        // wait unless the route has no table at all yet.
+        if let Some(near) = self.cache.nearest(&key) {
+            self.metrics.cache_neighbour_hits.inc();
+            drop(task);
+            return Ok((near, true));
+        }
         let solved = task
             .await
             .map_err(|_| ApiError::internal("solve task failed"))??;

@@ -122,10 +122,15 @@ async fn two_buses_in_the_same_condition_cause_one_solve() {
     assert!(text.contains("ems_dp_solves_total 1"), "{text}");
     assert!(text.contains("ems_table_cache_hits_total 2"), "{text}");
     assert!(text.contains("ems_table_cache_misses_total 1"), "{text}");
-    // A different condition solves again.
+    // A different condition solves again (in the background: the nearest
+    // table of the route answers meanwhile).
     let mut req = plan_request("bus-d", 0.0, 0.8);
     req["soh"] = json!(0.5);
     assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
+    let t0 = std::time::Instant::now();
+    while srv.state.metrics.dp_solves.get() < 2 && t0.elapsed() < Duration::from_secs(30) {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     assert_eq!(srv.state.metrics.dp_solves.get(), 2);
     // So does another charge-sustaining target; the same target again does not.
     let mut req = plan_request("bus-e", 0.0, 0.7);
@@ -141,6 +146,62 @@ async fn two_buses_in_the_same_condition_cause_one_solve() {
     req["soc_sc_target"] = json!(0.702);
     assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
     assert_eq!(srv.state.metrics.dp_solves.get(), 3);
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_new_neighbouring_condition_is_answered_at_once_and_solved_behind() {
+    let srv = TestServer::start(Config {
+        test_solve_delay_ms: 1000,
+        ..small_config()
+    })
+    .await;
+    let (status, _, a) = srv.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await;
+    assert_eq!(status, 200, "{a}");
+    assert_eq!(srv.state.metrics.dp_solves.get(), 1);
+    // SOH 0.91: the next bucket. Answered from the 0.90 table without waiting
+    // for the 1 s solve, which runs in the background.
+    let mut req = plan_request("bus-b", 100.0, 0.75);
+    req["soh"] = json!(0.91);
+    let t0 = std::time::Instant::now();
+    let (status, _, b) = srv.post("/v1/plan", &req).await;
+    let waited = t0.elapsed();
+    assert_eq!(status, 200, "{b}");
+    assert_valid_plan(&b, 1200);
+    assert_eq!(b["solver"]["table_reused"], true);
+    assert!(
+        (b["solver"]["soh_planned"].as_f64().unwrap() - 0.9).abs() < 1e-9,
+        "{b}"
+    );
+    assert!(
+        waited < Duration::from_millis(1000),
+        "waited {waited:?} for a neighbour's table"
+    );
+    assert_eq!(srv.state.metrics.cache_neighbour_hits.get(), 1);
+    // The exact table arrives behind it, and the next bus with SOH 0.91 uses it.
+    let t0 = std::time::Instant::now();
+    while srv.state.metrics.dp_solves.get() < 2 && t0.elapsed() < Duration::from_secs(30) {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        srv.state.metrics.dp_solves.get(),
+        2,
+        "the background solve never ran"
+    );
+    let t0 = std::time::Instant::now();
+    loop {
+        req["bus_id"] = json!("bus-c");
+        let (status, _, c) = srv.post("/v1/plan", &req).await;
+        assert_eq!(status, 200, "{c}");
+        if (c["solver"]["soh_planned"].as_f64().unwrap() - 0.91).abs() < 1e-9 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the exact table never replaced the neighbour"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     srv.stop().await.unwrap();
 }
 
