@@ -41,10 +41,20 @@ struct RolloutCase {
     min_ms: f64,
 }
 
+/// What a bus achieves with each cloud planning mode: the proposed strategy in
+/// closed loop (true PLF 0.92, predicted 0.98) on the bench's route.
+#[derive(Serialize)]
+struct PlanningCase {
+    receding_usd: f64,
+    shared_table_usd: f64,
+    diff_pct: f64,
+}
+
 #[derive(Serialize)]
 struct Report {
     dp: Vec<Case>,
     rollout: RolloutCase,
+    planning: PlanningCase,
     machine: Machine,
 }
 
@@ -146,9 +156,33 @@ pub fn run(args: BenchArgs) -> Result<()> {
         median_ms: ms[ms.len() / 2],
         min_ms: ms[0],
     };
+    let cost = |planning| -> Result<f64> {
+        let cfg = ems_sim::SimConfig {
+            planning,
+            ..Default::default()
+        };
+        let scenario = ems_sim::Scenario::new(cycle.clone(), 0.92, 0.98);
+        Ok(
+            ems_sim::run_strategy(ems_sim::Strategy::Proposed, &model, &scenario, &cfg)?
+                .settled_usd,
+        )
+    };
+    let receding_usd = cost(ems_sim::PlanningMode::Receding)?;
+    let shared_table_usd = cost(ems_sim::PlanningMode::SharedTable)?;
+    let planning = PlanningCase {
+        receding_usd,
+        shared_table_usd,
+        // A route that never moves costs nothing either way.
+        diff_pct: if shared_table_usd == receding_usd {
+            0.0
+        } else {
+            (shared_table_usd - receding_usd) / receding_usd * 100.0
+        },
+    };
     let report = Report {
         dp: cases,
         rollout,
+        planning,
         machine: Machine {
             cpus: all,
             cpu_model: cpu_model(),
@@ -171,6 +205,16 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 c.steps, c.states, c.controls, c.threads, c.median_ms, c.min_ms
             );
         }
+        let r = &report.rollout;
+        println!(
+            "roll-out of {} steps from a {} x {} table: median {:.2} ms, min {:.2} ms",
+            r.steps, r.states, r.controls, r.median_ms, r.min_ms
+        );
+        let p = &report.planning;
+        println!(
+            "proposed strategy, settled cost: receding {:.4} USD, shared table {:.4} USD ({:+.3} %)",
+            p.receding_usd, p.shared_table_usd, p.diff_pct
+        );
     }
     Ok(())
 }

@@ -136,7 +136,7 @@ fn reproduce_takes_plf_from_the_data_directory() {
 #[test]
 fn bench_prints_json() {
     let out = ems_lab()
-        .args(["bench", "--json", "--repeats", "1", "--steps", "30"])
+        .args(["bench", "--json", "--repeats", "1", "--steps", "300"])
         .output()
         .unwrap();
     assert!(
@@ -150,4 +150,10 @@ fn bench_prints_json() {
     assert_eq!(cases[0]["states"], 551);
     assert_eq!(cases[0]["controls"], 201);
     assert!(cases[0]["median_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["rollout"]["median_ms"].as_f64().unwrap() > 0.0);
+    assert!(
+        v["planning"]["diff_pct"].as_f64().unwrap().abs() < 1.0,
+        "{}",
+        v["planning"]
+    );
 }

@@ -156,6 +156,7 @@ fn shared_table_and_receding_planning_agree_within_one_percent() {
     )
     .unwrap()
     .settled_usd;
+    eprintln!("proposed, settled: receding {rec:.4} USD, shared table {shared:.4} USD");
     assert!(
         (rec - shared).abs() / rec < 0.01,
         "receding {rec} vs shared {shared}"
