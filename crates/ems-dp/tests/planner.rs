@@ -12,6 +12,17 @@ fn china_cycle() -> Option<DriveCycle> {
     Some(DriveCycle::load_csv(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
 }
 
+/// The tests' standard problem: battery at SOC 0.6, new, target SOC_sc 0.8.
+fn problem<'a>(model: &'a BusModel, demand: &'a [f64]) -> DpProblem<'a> {
+    DpProblem {
+        model,
+        p_demand_w: demand,
+        soc_bat: 0.6,
+        q_loss: 2e-5,
+        soc_sc_target: 0.8,
+    }
+}
+
 fn synthetic(duration_s: f64) -> DriveCycle {
     DriveCycle::synthetic(&SyntheticCycleParams {
         duration_s,
@@ -84,13 +95,7 @@ fn no_control_sequence_beats_the_dp_on_a_short_horizon() {
         },
         ..Default::default()
     };
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
+    let problem = problem(&model, &demand);
     let table = solve(&problem, &cfg).unwrap();
     let plan = table.roll_out(0, 0.8, demand.len()).unwrap();
     let dp_cost = plan.total_usd();
@@ -148,13 +153,7 @@ fn dp_uses_the_supercapacitor_and_beats_battery_only() {
         },
         ..Default::default()
     };
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
+    let problem = problem(&model, &demand);
     let table = solve(&problem, &cfg).unwrap();
     let plan = table.roll_out(0, 0.8, usize::MAX).unwrap();
     let battery_only = simulate(&model, &demand, &vec![0.0; demand.len()], 0.8, &cfg).unwrap();
@@ -182,13 +181,7 @@ fn dp_uses_the_supercapacitor_and_beats_battery_only() {
 fn check_consistency(cycle: &DriveCycle, plf: f64) {
     let model = BusModel::default();
     let demand = model.vehicle.demand_profile_w(cycle, plf);
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
+    let problem = problem(&model, &demand);
     let table = solve(&problem, &DpConfig::default()).unwrap();
     for x0 in [0.8, 0.7234, 0.95] {
         let plan = table.roll_out(0, x0, usize::MAX).unwrap();
@@ -224,13 +217,7 @@ fn roll_out_reproduces_the_backward_value() {
 fn refinement(cycle: &DriveCycle) {
     let model = BusModel::default();
     let demand = model.vehicle.demand_profile_w(cycle, 1.0);
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
+    let problem = problem(&model, &demand);
     let base = DpConfig::default();
     let coarse = solve(&problem, &base)
         .unwrap()
@@ -264,13 +251,7 @@ fn rule_fit_of_a_dp_trajectory_has_a_positive_slope() {
     let model = BusModel::default();
     let cycle = synthetic(900.0);
     let demand = model.vehicle.demand_profile_w(&cycle, 0.5);
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
+    let problem = problem(&model, &demand);
     let plan = solve(&problem, &DpConfig::default())
         .unwrap()
         .roll_out(0, 0.8, usize::MAX)
@@ -284,26 +265,15 @@ fn rule_fit_of_a_dp_trajectory_has_a_positive_slope() {
 fn bad_inputs_are_named() {
     let model = BusModel::default();
     let demand = [1.0, f64::NAN];
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
-    let e = solve(&problem, &DpConfig::default())
-        .unwrap_err()
-        .to_string();
+    let bad = problem(&model, &demand);
+    let e = solve(&bad, &DpConfig::default()).unwrap_err().to_string();
     assert!(e.contains("p_demand_w") && e.contains("step 1"), "{e}");
     let demand = [1.0, 2.0];
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
+    let bad_soc = DpProblem {
         soc_bat: 1.5,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
+        ..problem(&model, &demand)
     };
-    assert!(solve(&problem, &DpConfig::default())
+    assert!(solve(&bad_soc, &DpConfig::default())
         .unwrap_err()
         .to_string()
         .contains("soc_bat"));
@@ -314,18 +284,12 @@ fn bad_inputs_are_named() {
         },
         ..Default::default()
     };
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
-    assert!(solve(&problem, &cfg)
+    let good = problem(&model, &demand);
+    assert!(solve(&good, &cfg)
         .unwrap_err()
         .to_string()
         .contains("control_levels"));
-    let table = solve(&problem, &DpConfig::default()).unwrap();
+    let table = solve(&good, &DpConfig::default()).unwrap();
     assert!(table.roll_out(5, 0.8, 1).is_err());
     assert!(table
         .roll_out(0, 0.2, 1)
@@ -340,13 +304,7 @@ fn bracketed_roll_out_agrees_with_the_full_search() {
     let cycle = china_cycle().unwrap_or_else(|| synthetic(1314.0));
     for plf in [0.0, 0.6, 1.0] {
         let demand = model.vehicle.demand_profile_w(&cycle, plf);
-        let problem = DpProblem {
-            model: &model,
-            p_demand_w: &demand,
-            soc_bat: 0.6,
-            q_loss: 2e-5,
-            soc_sc_target: 0.8,
-        };
+        let problem = problem(&model, &demand);
         let table = solve(&problem, &DpConfig::default()).unwrap();
         for (k, x0) in [(0, 0.8), (0, 0.523), (400, 0.91), (900, 0.66)] {
             let fast = table.roll_out(k, x0, 1200).unwrap();

@@ -249,14 +249,7 @@ pub fn settle(plant: &Plant, target: f64, power_w: f64) -> StageCost {
         if gap.abs() < 1e-9 {
             break;
         }
-        // Power that would close the gap exactly in one step, capped at `power_w`.
-        let i_exact = -gap / (sc.soc_per_coulomb() * p.dt_s);
-        let p_exact = sc.power_w(x, i_exact);
-        let p_sc = if p_exact.abs() <= power_w {
-            p_exact
-        } else {
-            power_w.copysign(p_exact)
-        };
+        let p_sc = sc.settlement_power_w(x, target, power_w, p.dt_s);
         let before = x;
         p.step(0.0, -p_sc, p_sc);
         if (p.state().soc_sc - before).abs() < 1e-15 {

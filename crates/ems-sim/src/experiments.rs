@@ -75,6 +75,29 @@ fn effect(right: StrategyResult, wrong: StrategyResult) -> EffectReport {
     }
 }
 
+/// A full-trip DP planned on `(planned_demand, q_planned)` and executed open loop
+/// on `actual_demand` with a battery of `q_actual`.
+fn plan_then_run(
+    model: &BusModel,
+    planned_demand: &[f64],
+    q_planned: f64,
+    actual_demand: &[f64],
+    q_actual: f64,
+    start: PlantState,
+    cfg: &SimConfig,
+) -> Result<StrategyResult, SimError> {
+    let (_, plan) = plan_full_trip(model, planned_demand, start, q_planned, cfg)?;
+    Ok(open_loop_run(
+        model,
+        actual_demand,
+        &plan.p_sc_w(),
+        start,
+        q_actual,
+        cfg,
+        Strategy::OptimalDp,
+    ))
+}
+
 /// §4.2: DP plans at PLF 1.0 and 0.0, both executed at PLF 1.0 (new battery).
 pub fn loading_effect(
     model: &BusModel,
@@ -84,33 +107,10 @@ pub fn loading_effect(
 ) -> Result<EffectReport, SimError> {
     let q = model.cost.aging().q_loss_from_soh(1.0);
     let actual = model.vehicle.demand_profile_w(cycle, 1.0);
-    let (_, right) = plan_full_trip(model, &actual, start, q, cfg)?;
-    let (_, wrong) = plan_full_trip(
-        model,
-        &model.vehicle.demand_profile_w(cycle, 0.0),
-        start,
-        q,
-        cfg,
-    )?;
+    let empty = model.vehicle.demand_profile_w(cycle, 0.0);
     Ok(effect(
-        open_loop_run(
-            model,
-            &actual,
-            &right.p_sc_w(),
-            start,
-            q,
-            cfg,
-            Strategy::OptimalDp,
-        ),
-        open_loop_run(
-            model,
-            &actual,
-            &wrong.p_sc_w(),
-            start,
-            q,
-            cfg,
-            Strategy::OptimalDp,
-        ),
+        plan_then_run(model, &actual, q, &actual, q, start, cfg)?,
+        plan_then_run(model, &empty, q, &actual, q, start, cfg)?,
     ))
 }
 
@@ -124,27 +124,9 @@ pub fn aging_effect(
     let fresh = model.cost.aging().q_loss_from_soh(1.0);
     let eol = model.cost.aging().q_loss_from_soh(0.0);
     let actual = model.vehicle.demand_profile_w(cycle, 1.0);
-    let (_, right) = plan_full_trip(model, &actual, start, fresh, cfg)?;
-    let (_, wrong) = plan_full_trip(model, &actual, start, eol, cfg)?;
     Ok(effect(
-        open_loop_run(
-            model,
-            &actual,
-            &right.p_sc_w(),
-            start,
-            fresh,
-            cfg,
-            Strategy::OptimalDp,
-        ),
-        open_loop_run(
-            model,
-            &actual,
-            &wrong.p_sc_w(),
-            start,
-            fresh,
-            cfg,
-            Strategy::OptimalDp,
-        ),
+        plan_then_run(model, &actual, fresh, &actual, fresh, start, cfg)?,
+        plan_then_run(model, &actual, eol, &actual, fresh, start, cfg)?,
     ))
 }
 

@@ -88,6 +88,19 @@ impl SupercapPack {
         1.0 / (self.capacitance_f * self.max_voltage_v)
     }
 
+    /// Terminal power of one step of a settlement that brings SOC_sc from `soc`
+    /// to `target` at (at most) `power_w` W, W (positive = discharging): the
+    /// power that closes the gap exactly in `dt_s`, capped at `power_w`.
+    pub fn settlement_power_w(&self, soc: f64, target: f64, power_w: f64, dt_s: f64) -> f64 {
+        let i_exact = -(target - soc) / (self.soc_per_coulomb() * dt_s);
+        let p_exact = self.power_w(soc, i_exact);
+        if p_exact.abs() <= power_w {
+            p_exact
+        } else {
+            power_w.copysign(p_exact)
+        }
+    }
+
     /// Terminal power range for one step of `dt_s` at `soc`, W (min, max): within
     /// the current limit, and such that the SOC stays inside `[soc_floor, soc_ceiling]`
     /// at the end of the step. Used by the onboard controller as its hard limits.
@@ -138,6 +151,19 @@ mod tests {
         assert!((s.next_soc(0.8, i, 1.0) - (0.8 - 0.0103182)).abs() < 1e-6);
         // beyond 840 A is infeasible: 400 kW at SOC 0.5 (OCV 270 V) needs > 1481 A
         assert!(s.current_a(0.5, 400_000.0).is_err());
+    }
+
+    #[test]
+    fn settlement_power_closes_small_gaps_exactly_and_caps_large_ones() {
+        let s = pack();
+        // Gap 0.001 below target at SOC 0.8: I = -0.001*22680 = -22.68 A,
+        // P = 432*(-22.68) - 0.02*22.68² = -9797.76 - 10.29 = -9808.05 W (charging)
+        let p = s.settlement_power_w(0.799, 0.8, 20_000.0, 1.0);
+        let i = s.current_a(0.799, p).unwrap();
+        assert!((s.next_soc(0.799, i, 1.0) - 0.8).abs() < 1e-12, "{p}");
+        // A large gap is capped at the settlement power, with the right sign.
+        assert_eq!(s.settlement_power_w(0.6, 0.8, 20_000.0, 1.0), -20_000.0);
+        assert_eq!(s.settlement_power_w(0.95, 0.8, 20_000.0, 1.0), 20_000.0);
     }
 
     #[test]

@@ -198,9 +198,13 @@ mod tests {
             let v = a.speed_mps();
             assert_eq!(v.len(), r.speed_mps().len());
             assert_eq!(*v.last().unwrap(), 0.0, "seed {seed}: the trip ends moving");
-            // braking to the end never exceeds the end deceleration
+            // the final stop brakes no harder than the end deceleration
             let k = v.len() - 1;
-            assert!(v[k - 1] <= END_BRAKE_MPS2 + 1e-12 || v[k - 1] <= r.speed_mps()[k - 1] + 1e-9);
+            assert!(
+                v[k - 1] <= END_BRAKE_MPS2 + 1e-12,
+                "seed {seed}: {} m/s before the end",
+                v[k - 1]
+            );
         }
     }
 
