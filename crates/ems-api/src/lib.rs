@@ -1,10 +1,13 @@
 //! Wire types of the cloud planning API (`/v1`), shared by the cloud service
 //! (`ems-cloud`) and the vehicle (`ems-bus`).
 //!
-//! This crate is deliberately small: plain serde structs, no physics, no solver,
-//! no HTTP client. With the `openapi` feature every type also derives
-//! `utoipa::ToSchema`, so the cloud can generate its OpenAPI document from the
-//! same definitions the bus compiles against.
+//! This crate is deliberately small: plain serde structs, no solver, no HTTP client. It embeds
+//! the two concepts the cloud and the vehicle must agree on from the crates that define them
+//! (the onboard [`Rule`] with its [`SocGuards`], and the cost split [`StageCost`]) instead of
+//! copying them, and converts a plan into the controller's [`Reference`] in one place
+//! ([`PlanResponse::to_reference`]). With the `openapi` feature every type also derives
+//! `utoipa::ToSchema`, so the cloud can generate its OpenAPI document from the same
+//! definitions the bus compiles against.
 //!
 //! Conventions (SPEC.md): SI units, named in the fields (`_w`, `_s`, `_usd`);
 //! SOC, SOH and PLF are fractions in [0, 1]; positive power means *discharging*
@@ -12,6 +15,8 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use ems_onboard::{Reference, Rule, SocGuards};
+pub use hess_model::StageCost;
 #[cfg(feature = "openapi")]
 use utoipa::ToSchema;
 
@@ -21,8 +26,67 @@ pub const API_PREFIX: &str = "/v1";
 /// How long a plan is meant to be followed before the bus asks again, s (paper §3.2: re-planned every 60 s).
 pub const PLAN_VALID_FOR_S: f64 = 60.0;
 
-/// Default charge-sustaining SOC_sc target (SPEC.md: every trip starts at 0.80).
-pub const DEFAULT_SOC_SC_TARGET: f64 = 0.80;
+/// Default charge-sustaining SOC_sc target: the SOC_sc every trip starts at.
+pub const DEFAULT_SOC_SC_TARGET: f64 = hess_model::TRIP_START_SOC_SC;
+
+/// Longest bus or route id, characters.
+pub const MAX_ID_CHARS: usize = 64;
+
+/// Whether `id` is a route id the API accepts: 1..=64 of `[A-Za-z0-9_-]`, plus `.` inside
+/// (never `.` or `..`, never leading: a route id is a path segment).
+pub fn valid_route_id(id: &str) -> bool {
+    (1..=MAX_ID_CHARS).contains(&id.len())
+        && !id.starts_with('.')
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
+}
+
+/// Whether `id` is a bus id the API accepts: 1..=64 printable characters.
+pub fn valid_bus_id(id: &str) -> bool {
+    (1..=MAX_ID_CHARS).contains(&id.chars().count()) && !id.chars().any(char::is_control)
+}
+
+/// How the cloud computes plans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum PlanningMode {
+    /// Fleet sharing: a full-trip value table per condition, rolled out from each bus's state.
+    Shared,
+    /// The paper's receding horizon (block MPC): one DP over the next horizon per plan.
+    Receding,
+}
+
+impl PlanningMode {
+    /// The name used on the wire, in metrics and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PlanningMode::Shared => "shared",
+            PlanningMode::Receding => "receding",
+        }
+    }
+}
+
+impl std::fmt::Display for PlanningMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for PlanningMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "shared" => Ok(PlanningMode::Shared),
+            "receding" => Ok(PlanningMode::Receding),
+            other => Err(format!(
+                "planning mode `{other}`: expected `shared` or `receding`"
+            )),
+        }
+    }
+}
 
 /// Planning horizon of one plan, s (paper §3.2.1).
 pub const PLAN_HORIZON_S: usize = 1200;
@@ -57,21 +121,21 @@ pub struct PlanRequest {
     pub soc_sc_target: Option<f64>,
 }
 
-/// The linear rule `P_sc = slope·P_demand + intercept_w` the onboard controller
-/// uses to correct against the actual demand (§3.2.2-3.2.3), with its SOC guards.
+/// The onboard rule of a plan: `P_sc = slope·P_demand + intercept_w` (§3.2.2-3.2.3), how well
+/// it fits the planned trajectory, and the SOC guards it was planned with. On the wire the
+/// three parts are one flat object (`slope`, `intercept_w`, `r2`, `soc_sc_low`, `soc_sc_high`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(ToSchema))]
-pub struct Rule {
-    /// Slope a, W per W.
-    pub slope: f64,
-    /// Intercept b, W.
-    pub intercept_w: f64,
+pub struct PlanRule {
+    /// Slope a (W per W) and intercept b (W).
+    #[serde(flatten)]
+    pub rule: Rule,
     /// Coefficient of determination of the fit.
     pub r2: f64,
-    /// Below this SOC_sc the battery takes any extra demand (0.51).
-    pub soc_sc_low: f64,
-    /// Above this SOC_sc the battery takes any extra regeneration (0.99).
-    pub soc_sc_high: f64,
+    /// Below `soc_sc_low` (0.51) the battery takes any extra demand, above `soc_sc_high`
+    /// (0.99) any extra regeneration.
+    #[serde(flatten)]
+    pub guards: SocGuards,
 }
 
 /// Where the rule of a plan came from.
@@ -100,16 +164,15 @@ pub enum PlfSource {
     Observed,
 }
 
-/// Expected cost of following the plan, USD (eq. 16, 28-29).
+/// Expected cost of following the plan, USD (eq. 16, 28-29). On the wire one flat object:
+/// `aging_usd`, `electric_usd`, `penalty_usd`, `total_usd`, `value_at_start_usd`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(ToSchema))]
 pub struct CostSplit {
-    /// Battery capacity fade priced at C_bat.
-    pub aging_usd: f64,
-    /// Ohmic losses of both stores priced at C_ele.
-    pub electric_usd: f64,
-    /// Soft-constraint slack (SOC windows), including the terminal condition when the plan reaches it.
-    pub penalty_usd: f64,
+    /// Aging, ohmic losses and soft-constraint slack (SOC windows, including the terminal
+    /// condition when the plan reaches it).
+    #[serde(flatten)]
+    pub split: StageCost,
     /// Sum of the three.
     pub total_usd: f64,
     /// Optimal cost-to-go of the start state over the solved horizon.
@@ -121,7 +184,7 @@ pub struct CostSplit {
 #[cfg_attr(feature = "openapi", derive(ToSchema))]
 pub struct SolverInfo {
     /// `shared` (fleet value table, rolled out) or `receding` (a DP per request).
-    pub mode: String,
+    pub mode: PlanningMode,
     /// SOC_sc grid points.
     pub soc_sc_points: usize,
     /// Supercapacitor power levels.
@@ -174,13 +237,30 @@ pub struct PlanResponse {
     pub soc_sc_ref: Vec<f64>,
     /// The onboard rule; absent only when `rule_source` is `unavailable`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rule: Option<Rule>,
+    pub rule: Option<PlanRule>,
     /// Where the rule came from.
     pub rule_source: RuleSource,
     /// Expected cost of the plan.
     pub cost: CostSplit,
     /// Solver facts.
     pub solver: SolverInfo,
+}
+
+impl PlanResponse {
+    /// The onboard controller's reference for this plan: sample `k` of the arrays holds over
+    /// `[start_position_s + k·dt_s, …)` on the trip clock. A plan without rule leaves the rule
+    /// in force. The controller checks it when installing (`OnboardController::install_reference`).
+    pub fn to_reference(&self) -> Reference {
+        Reference {
+            start_s: self.start_position_s,
+            dt_s: self.dt_s,
+            valid_for_s: self.valid_for_s,
+            p_demand_ref_w: self.p_demand_ref_w.clone(),
+            p_bat_ref_w: self.p_bat_ref_w.clone(),
+            p_sc_ref_w: self.p_sc_ref_w.clone(),
+            rule: self.rule.map(|r| r.rule),
+        }
+    }
 }
 
 /// `POST /v1/predict`: PLF of a route at some times.
@@ -319,6 +399,54 @@ mod tests {
         let text = r#"{"bus_id":"b1","route_id":"r","trip_start":"x","position_s":0,"soc_bat":0.6,
             "soc_sc":0.8,"soh":1.0,"socsc":0.8}"#;
         assert!(serde_json::from_str::<PlanRequest>(text).is_err());
+    }
+
+    #[test]
+    fn the_rule_and_the_cost_are_flat_objects_on_the_wire() {
+        let rule = PlanRule {
+            rule: Rule {
+                slope: 0.8,
+                intercept_w: -1.5e4,
+            },
+            r2: 0.97,
+            guards: SocGuards::DEFAULT,
+        };
+        let v = serde_json::to_value(rule).unwrap();
+        assert_eq!(
+            v,
+            serde_json::json!({"slope": 0.8, "intercept_w": -1.5e4, "r2": 0.97,
+                "soc_sc_low": 0.51, "soc_sc_high": 0.99})
+        );
+        assert_eq!(serde_json::from_value::<PlanRule>(v).unwrap(), rule);
+        let cost = CostSplit {
+            split: StageCost {
+                aging_usd: 1.0,
+                electric_usd: 0.5,
+                penalty_usd: 0.0,
+            },
+            total_usd: 1.5,
+            value_at_start_usd: 1.4,
+        };
+        let v = serde_json::to_value(cost).unwrap();
+        assert_eq!(v["aging_usd"], 1.0);
+        assert_eq!(v["total_usd"], 1.5);
+        assert_eq!(serde_json::from_value::<CostSplit>(v).unwrap(), cost);
+    }
+
+    #[test]
+    fn ids_are_checked_once_for_both_sides() {
+        assert!(valid_route_id("china-cbdc_1.v2"));
+        for bad in ["", ".", "..", ".hidden", "a/b", "a b", &"x".repeat(65)] {
+            assert!(!valid_route_id(bad), "{bad:?} accepted");
+        }
+        assert!(valid_bus_id("bus 7 (depot B)"));
+        assert!(!valid_bus_id("bus\n7"));
+        assert!(!valid_bus_id(""));
+        assert_eq!(
+            "receding".parse::<PlanningMode>(),
+            Ok(PlanningMode::Receding)
+        );
+        assert!("Shared".parse::<PlanningMode>().is_err());
     }
 
     #[test]

@@ -61,7 +61,9 @@ impl Default for DpConfig {
     fn default() -> Self {
         Self {
             grid: DpGrid::default(),
-            terminal: TerminalCondition::Settlement { power_w: 20_000.0 },
+            terminal: TerminalCondition::Settlement {
+                power_w: hess_model::SETTLEMENT_POWER_W,
+            },
             dt_s: 1.0,
         }
     }

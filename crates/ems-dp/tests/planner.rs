@@ -1,6 +1,6 @@
 //! Optimality, consistency and refinement of the DP planner.
 
-use ems_dp::{fit_rule, solve, DpConfig, DpGrid, DpProblem, TerminalCondition};
+use ems_dp::{solve, DpConfig, DpGrid, DpProblem, TerminalCondition};
 use hess_model::{BusModel, DriveCycle, StageCost, SyntheticCycleParams};
 
 fn china_cycle() -> Option<DriveCycle> {
@@ -14,13 +14,7 @@ fn china_cycle() -> Option<DriveCycle> {
 
 /// The tests' standard problem: battery at SOC 0.6, new, target SOC_sc 0.8.
 fn problem<'a>(model: &'a BusModel, demand: &'a [f64]) -> DpProblem<'a> {
-    DpProblem {
-        model,
-        p_demand_w: demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    }
+    DpProblem::standard(model, demand)
 }
 
 fn synthetic(duration_s: f64) -> DriveCycle {
@@ -40,9 +34,10 @@ fn simulate(
     x0: f64,
     cfg: &DpConfig,
 ) -> Option<f64> {
-    let soc_bat = 0.6;
+    let standard = DpProblem::standard(model, demand);
+    let soc_bat = standard.soc_bat;
     let op = model.battery.operating_point(soc_bat);
-    let af = model.cost.aging().age_factor(2e-5);
+    let af = model.cost.aging().age_factor(standard.q_loss);
     let mut x = x0;
     let mut total = StageCost::default();
     for (&p_dem, &p_sc) in demand.iter().zip(controls_w) {
@@ -244,21 +239,6 @@ fn finer_grids_change_the_cost_by_less_than_half_a_percent() {
         Some(c) => refinement(&c),
         None => refinement(&synthetic(1314.0)),
     }
-}
-
-#[test]
-fn rule_fit_of_a_dp_trajectory_has_a_positive_slope() {
-    let model = BusModel::default();
-    let cycle = synthetic(900.0);
-    let demand = model.vehicle.demand_profile_w(&cycle, 0.5);
-    let problem = problem(&model, &demand);
-    let plan = solve(&problem, &DpConfig::default())
-        .unwrap()
-        .roll_out(0, 0.8, usize::MAX)
-        .unwrap();
-    let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), 100.0).unwrap();
-    assert!(fit.slope > 0.3 && fit.slope < 1.2, "{fit:?}");
-    assert!(fit.r2 > 0.5, "{fit:?}");
 }
 
 #[test]

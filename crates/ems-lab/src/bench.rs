@@ -83,13 +83,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         ..Default::default()
     })?;
     let demand = model.vehicle.demand_profile_w(&cycle, 1.0);
-    let problem = DpProblem {
-        model: &model,
-        p_demand_w: &demand,
-        soc_bat: 0.6,
-        q_loss: 2e-5,
-        soc_sc_target: 0.8,
-    };
+    let problem = DpProblem::standard(&model, &demand);
     let all = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
@@ -156,19 +150,23 @@ pub fn run(args: BenchArgs) -> Result<()> {
         median_ms: ms[ms.len() / 2],
         min_ms: ms[0],
     };
-    let cost = |planning| -> Result<f64> {
+    let cost = |mode| -> Result<f64> {
         let cfg = ems_sim::SimConfig {
-            planning,
+            planner: ems_sim::PlannerConfig {
+                mode,
+                ..Default::default()
+            },
             ..Default::default()
         };
         let scenario = ems_sim::Scenario::new(cycle.clone(), 0.92, 0.98);
         Ok(
             ems_sim::run_strategy(ems_sim::Strategy::Proposed, &model, &scenario, &cfg)?
+                .trip
                 .settled_usd,
         )
     };
     let receding_usd = cost(ems_sim::PlanningMode::Receding)?;
-    let shared_table_usd = cost(ems_sim::PlanningMode::SharedTable)?;
+    let shared_table_usd = cost(ems_sim::PlanningMode::Shared)?;
     let planning = PlanningCase {
         receding_usd,
         shared_table_usd,

@@ -176,8 +176,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
             seed: 2014,
             variation: ems_bus::fleet::FleetVariation {
                 trip_hours: vec![u32::from(args.peak_hour), u32::from(args.offpeak_hour)],
-                trip_date: date.to_string(),
-                utc_offset: "+08:00".into(),
+                trip_date: date,
+                utc_offset_s: 8 * 3600,
                 actual_plf: (peak.0.min(offpeak.0), peak.0.max(offpeak.0)),
                 // Each trip carries the load counted at its hour.
                 actual_plf_by_hour: vec![
@@ -259,8 +259,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
             "comparison": comparison.iter().map(|c| json!({
                 "true_plf": c.true_plf, "predicted_plf": c.predicted_plf,
                 "strategies": c.results.iter().map(|r| (r.strategy.name().to_string(), json!({
-                    "cost_usd": r.settled_usd, "vs_optimal_pct": c.vs_optimal_pct(r),
-                    "end_soc_sc": r.end_soc_sc, "peak_c_rate": r.peak_c_rate,
+                    "cost_usd": r.trip.settled_usd, "vs_optimal_pct": c.vs_optimal_pct(r),
+                    "end_soc_sc": r.trip.soc_sc_end, "peak_c_rate": r.trip.peak_c_rate,
                 }))).collect::<serde_json::Map<_, _>>(),
             })).collect::<Vec<_>>(),
             "plots": plots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),

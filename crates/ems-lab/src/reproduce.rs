@@ -181,20 +181,20 @@ fn strategies_json(c: &ComparisonReport) -> BTreeMap<&'static str, StrategyJson>
     c.results
         .iter()
         .map(|r| {
-            let total = r.raw + r.settlement;
+            let total = r.trip.cost + r.trip.settlement;
             (
                 r.strategy.name(),
                 StrategyJson {
-                    cost_usd: r.settled_usd,
-                    raw_cost_usd: r.raw.total_usd(),
-                    settlement_usd: r.settlement.total_usd(),
+                    cost_usd: r.trip.settled_usd,
+                    raw_cost_usd: r.trip.cost.total_usd(),
+                    settlement_usd: r.trip.settlement.total_usd(),
                     aging_usd: total.aging_usd,
                     electric_usd: total.electric_usd,
                     penalty_usd: total.penalty_usd,
-                    end_soc_sc: r.end_soc_sc,
-                    soc_sc_min: r.soc_sc_min,
-                    soc_sc_max: r.soc_sc_max,
-                    peak_c_rate: r.peak_c_rate,
+                    end_soc_sc: r.trip.soc_sc_end,
+                    soc_sc_min: r.trip.soc_sc_min,
+                    soc_sc_max: r.trip.soc_sc_max,
+                    peak_c_rate: r.trip.peak_c_rate,
                     vs_optimal_pct: c.vs_optimal_pct(r),
                     plans: r.plans,
                 },
@@ -240,9 +240,9 @@ fn print_tables(r: &ReproduceReport) {
         println!(
             "{:>8.0} {:>9.4} {:>12.0} {:>7.4}",
             p.plf * 100.0,
-            p.slope,
-            p.intercept_w,
-            p.r2
+            p.fit.rule.slope,
+            p.fit.rule.intercept_w,
+            p.fit.r2
         );
     }
     println!("\nLoading effect (§4.2, run at PLF 100 %): planned at 100 % {:.4} USD, planned at 0 % {:.4} USD, +{:.2} %",
@@ -270,17 +270,17 @@ pub(crate) fn print_comparison(c: &ComparisonReport) {
         "vs DP (%)"
     );
     for s in &c.results {
-        let t = s.raw + s.settlement;
+        let t = s.trip.cost + s.trip.settlement;
         println!(
             "{:>13} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>10.4} {:>7.3} {:>+10.3}",
             s.strategy.name(),
-            s.settled_usd,
-            s.raw.total_usd(),
+            s.trip.settled_usd,
+            s.trip.cost.total_usd(),
             t.aging_usd,
             t.electric_usd,
             t.penalty_usd,
-            s.end_soc_sc,
-            s.peak_c_rate,
+            s.trip.soc_sc_end,
+            s.trip.peak_c_rate,
             c.vs_optimal_pct(s)
         );
     }

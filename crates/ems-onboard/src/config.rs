@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 /// Following a reference, only the `slope` is used: it splits the prediction error `ΔP`.
 /// Without a reference both terms give the SC power directly.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Rule {
     /// Share of the demand (or of the demand error) given to the supercapacitor, W/W.
     pub slope: f64,
@@ -52,35 +53,29 @@ impl Default for Rule {
     }
 }
 
-/// Parameters of the onboard controller; defaults from SPEC.md (§3.2.3 of the paper).
+/// The SOC_sc buffer zones of §3.2.3: 1 % inside the supercapacitor's 50-100 % window at the
+/// bottom, and at the DP's 99 % planning ceiling at the top.
 ///
-/// Check it with [`ControllerConfig::validate`] (done by [`crate::OnboardController::new`]);
-/// the pure functions [`crate::follow_reference`] and [`crate::pure_rule`] trust it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Below `soc_sc_low` the SC may not be asked to discharge more, above `soc_sc_high` it may
+/// not be asked to charge more. The cloud sends the guards it planned with beside its rule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(default)]
-pub struct ControllerConfig {
-    /// Lower SOC_sc guard, fraction (default 0.51: the 50 % window plus a 1 % buffer). Below
-    /// it the SC may not be asked to discharge more.
+pub struct SocGuards {
+    /// Lower SOC_sc guard, fraction (default 0.51: the 50 % window plus a 1 % buffer).
     pub soc_sc_low: f64,
-    /// Upper SOC_sc guard, fraction (default 0.99). Above it the SC may not be asked to charge
-    /// more.
+    /// Upper SOC_sc guard, fraction (default 0.99).
     pub soc_sc_high: f64,
-    /// Rule used when no rule was ever received (default [`Rule::DEFAULT`], see there why).
-    pub default_rule: Rule,
 }
 
-impl Default for ControllerConfig {
-    fn default() -> Self {
-        ControllerConfig {
-            soc_sc_low: 0.51,
-            soc_sc_high: 0.99,
-            default_rule: Rule::DEFAULT,
-        }
-    }
-}
+impl SocGuards {
+    /// The paper's guards: 51 % and 99 %.
+    pub const DEFAULT: SocGuards = SocGuards {
+        soc_sc_low: 0.51,
+        soc_sc_high: 0.99,
+    };
 
-impl ControllerConfig {
-    /// Checks `0 <= soc_sc_low < soc_sc_high <= 1` (all finite) and a finite default rule.
+    /// Checks `0 <= soc_sc_low < soc_sc_high <= 1` (both finite).
     pub fn validate(&self) -> Result<(), ConfigError> {
         let in_unit = |x: f64| (0.0..=1.0).contains(&x);
         if !in_unit(self.soc_sc_low) || !in_unit(self.soc_sc_high) {
@@ -95,6 +90,44 @@ impl ControllerConfig {
                 soc_sc_high: self.soc_sc_high,
             });
         }
+        Ok(())
+    }
+}
+
+impl Default for SocGuards {
+    /// [`SocGuards::DEFAULT`].
+    fn default() -> Self {
+        SocGuards::DEFAULT
+    }
+}
+
+/// Parameters of the onboard controller; defaults from SPEC.md (§3.2.3 of the paper).
+///
+/// Check it with [`ControllerConfig::validate`] (done by [`crate::OnboardController::new`]);
+/// the pure functions [`crate::follow_reference`] and [`crate::pure_rule`] trust it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ControllerConfig {
+    /// The SOC_sc guards (serialised inline: `soc_sc_low`, `soc_sc_high`).
+    #[serde(flatten)]
+    pub guards: SocGuards,
+    /// Rule used when no rule was ever received (default [`Rule::DEFAULT`], see there why).
+    pub default_rule: Rule,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            guards: SocGuards::DEFAULT,
+            default_rule: Rule::DEFAULT,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks the guards (see [`SocGuards::validate`]) and a finite default rule.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.guards.validate()?;
         if !self.default_rule.is_finite() {
             return Err(ConfigError::NonFiniteDefaultRule(self.default_rule));
         }
@@ -161,8 +194,8 @@ mod tests {
     #[test]
     fn default_config_matches_spec_and_is_valid() {
         let cfg = ControllerConfig::default();
-        assert_eq!(cfg.soc_sc_low, 0.51);
-        assert_eq!(cfg.soc_sc_high, 0.99);
+        assert_eq!(cfg.guards.soc_sc_low, 0.51);
+        assert_eq!(cfg.guards.soc_sc_high, 0.99);
         assert_eq!(cfg.default_rule, Rule::DEFAULT);
         assert_eq!(cfg.validate(), Ok(()));
     }
@@ -176,8 +209,10 @@ mod tests {
             (0.51, f64::NAN),
         ] {
             let cfg = ControllerConfig {
-                soc_sc_low: low,
-                soc_sc_high: high,
+                guards: SocGuards {
+                    soc_sc_low: low,
+                    soc_sc_high: high,
+                },
                 ..ControllerConfig::default()
             };
             assert!(matches!(
@@ -190,8 +225,10 @@ mod tests {
     #[test]
     fn guards_in_wrong_order_are_rejected() {
         let cfg = ControllerConfig {
-            soc_sc_low: 0.99,
-            soc_sc_high: 0.51,
+            guards: SocGuards {
+                soc_sc_low: 0.99,
+                soc_sc_high: 0.51,
+            },
             ..ControllerConfig::default()
         };
         assert!(matches!(

@@ -34,7 +34,9 @@ impl OnboardController {
     /// and rule are kept.
     pub fn install_reference(&mut self, reference: Reference) -> Result<(), ReferenceError> {
         reference.validate()?;
-        self.received_rule = Some(reference.rule);
+        if let Some(rule) = reference.rule {
+            self.received_rule = Some(rule);
+        }
         self.reference = Some(reference);
         Ok(())
     }
@@ -62,7 +64,7 @@ impl OnboardController {
                     return follow_reference(
                         p_demand_w,
                         &point,
-                        reference.rule,
+                        reference.rule.unwrap_or(self.last_rule()),
                         soc_sc,
                         &self.config,
                         limits,
@@ -84,6 +86,12 @@ impl OnboardController {
     /// The rule the pure-rule fallback uses now: the last one received, else the default rule.
     pub fn last_rule(&self) -> Rule {
         self.received_rule.unwrap_or(self.config.default_rule)
+    }
+
+    /// True once a plan brought a rule ([`Self::last_rule`] is then that rule, not the
+    /// built-in one).
+    pub fn has_received_rule(&self) -> bool {
+        self.received_rule.is_some()
     }
 
     /// True if the installed plan covers `now_s` (see [`Reference::index_at`]).
@@ -128,7 +136,7 @@ mod tests {
             p_demand_ref_w: vec![100_000.0; 3],
             p_bat_ref_w: vec![40_000.0; 3],
             p_sc_ref_w: vec![60_000.0; 3],
-            rule: PLAN_RULE,
+            rule: Some(PLAN_RULE),
         }
     }
 
@@ -197,10 +205,10 @@ mod tests {
         ctl.install_reference(plan()).unwrap();
         let mut bad = plan();
         bad.p_sc_ref_w[1] = f64::NAN;
-        bad.rule = Rule {
+        bad.rule = Some(Rule {
             slope: 0.1,
             intercept_w: 0.0,
-        };
+        });
         assert!(matches!(
             ctl.install_reference(bad),
             Err(ReferenceError::NonFiniteSample { index: 1, .. })
@@ -229,10 +237,10 @@ mod tests {
         let newer = Reference {
             start_s: 12.0,
             valid_for_s: 60.0,
-            rule: Rule {
+            rule: Some(Rule {
                 slope: 0.2,
                 intercept_w: 1_000.0,
-            },
+            }),
             ..plan()
         };
         ctl.install_reference(newer).unwrap();
@@ -242,6 +250,27 @@ mod tests {
         let s = ctl.step(11.0, 100_000.0, 0.8, &wide());
         assert_eq!(s.mode, Mode::PureRule(FallbackReason::OutOfRange));
         assert_eq!(s.p_sc_w, 21_000.0);
+    }
+
+    #[test]
+    fn a_plan_without_rule_keeps_the_rule_in_force() {
+        let mut ctl = controller();
+        let mut bare = plan();
+        bare.rule = None;
+        ctl.install_reference(bare.clone()).unwrap();
+        assert!(!ctl.has_received_rule(), "no rule came with the plan");
+        assert_eq!(ctl.last_rule(), Rule::DEFAULT);
+        // Following with the built-in slope 0.5: ΔP = +20 kW → SC 60 + 10 = 70 kW.
+        let s = ctl.step(11.0, 120_000.0, 0.8, &wide());
+        assert_eq!((s.mode, s.p_sc_w), (Mode::FollowReference, 70_000.0));
+        ctl.install_reference(plan()).unwrap();
+        assert!(ctl.has_received_rule());
+        ctl.install_reference(bare).unwrap();
+        assert_eq!(
+            ctl.last_rule(),
+            PLAN_RULE,
+            "a later bare plan keeps the received rule"
+        );
     }
 
     #[test]
@@ -267,8 +296,10 @@ mod tests {
     #[test]
     fn an_invalid_config_is_rejected() {
         let cfg = ControllerConfig {
-            soc_sc_low: 0.99,
-            soc_sc_high: 0.51,
+            guards: crate::SocGuards {
+                soc_sc_low: 0.99,
+                soc_sc_high: 0.51,
+            },
             ..ControllerConfig::default()
         };
         assert!(OnboardController::new(cfg).is_err());

@@ -50,7 +50,7 @@
 //!     p_demand_ref_w: vec![50_000.0; 1200],
 //!     p_bat_ref_w: vec![20_000.0; 1200],
 //!     p_sc_ref_w: vec![30_000.0; 1200],
-//!     rule,
+//!     rule: Some(rule),
 //! })
 //! .unwrap();
 //! let limits = PowerLimits::new(-150_000.0, 400_000.0, -300_000.0, 300_000.0).unwrap();
@@ -70,7 +70,7 @@ mod limits;
 mod reference;
 mod split;
 
-pub use config::{ConfigError, ControllerConfig, Rule};
+pub use config::{ConfigError, ControllerConfig, Rule, SocGuards};
 pub use controller::OnboardController;
 pub use limits::{LimitsError, PowerLimits, Store};
 pub use reference::{Reference, ReferenceError, ReferencePoint};

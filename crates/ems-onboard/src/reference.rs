@@ -31,7 +31,8 @@ pub struct Reference {
     /// Planned SC power, W.
     pub p_sc_ref_w: Vec<f64>,
     /// Rule fitted to this plan; splits the demand error now, and becomes the fallback rule.
-    pub rule: Rule,
+    /// `None`: the plan brought no rule (its fit was singular), the rule in force stays.
+    pub rule: Option<Rule>,
 }
 
 /// One second of a [`Reference`]: the planned demand and split, W.
@@ -111,8 +112,8 @@ impl Reference {
                 });
             }
         }
-        if !self.rule.is_finite() {
-            return Err(ReferenceError::NonFiniteRule(self.rule));
+        if let Some(rule) = self.rule.filter(|r| !r.is_finite()) {
+            return Err(ReferenceError::NonFiniteRule(rule));
         }
         Ok(())
     }
@@ -197,6 +198,21 @@ pub enum ReferenceError {
     NonFiniteRule(Rule),
 }
 
+impl ReferenceError {
+    /// A stable snake_case code of the reason, for counters and logs.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            ReferenceError::NonFiniteStart { .. } => "non_finite_start",
+            ReferenceError::NonPositiveStep { .. } => "bad_dt",
+            ReferenceError::NonPositiveValidity { .. } => "bad_validity",
+            ReferenceError::LengthMismatch { .. } => "length_mismatch",
+            ReferenceError::Empty => "empty",
+            ReferenceError::NonFiniteSample { .. } => "non_finite_sample",
+            ReferenceError::NonFiniteRule(_) => "non_finite_rule",
+        }
+    }
+}
+
 impl fmt::Display for ReferenceError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -258,10 +274,10 @@ mod tests {
             p_demand_ref_w: vec![10.0, 20.0, 30.0],
             p_bat_ref_w: vec![4.0, 8.0, 12.0],
             p_sc_ref_w: vec![6.0, 12.0, 18.0],
-            rule: Rule {
+            rule: Some(Rule {
                 slope: 0.6,
                 intercept_w: 0.0,
-            },
+            }),
         }
     }
 
@@ -325,7 +341,15 @@ mod tests {
                 "equal lengths",
             ),
             (|r| r.p_sc_ref_w[2] = f64::NAN, "p_sc_ref_w[2]"),
-            (|r| r.rule.intercept_w = f64::INFINITY, "rule"),
+            (
+                |r| {
+                    r.rule = Some(Rule {
+                        slope: 0.5,
+                        intercept_w: f64::INFINITY,
+                    })
+                },
+                "rule",
+            ),
             (
                 |r| {
                     r.p_demand_ref_w.clear();

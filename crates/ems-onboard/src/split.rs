@@ -109,8 +109,8 @@ pub fn follow_reference(
         return battery_only(p_demand_w, Fault::NonFiniteRule, limits);
     }
     let delta_w = p_demand_w - reference.p_demand_ref_w;
-    let sc_guarded =
-        (soc_sc < cfg.soc_sc_low && delta_w > 0.0) || (soc_sc > cfg.soc_sc_high && delta_w < 0.0);
+    let sc_guarded = (soc_sc < cfg.guards.soc_sc_low && delta_w > 0.0)
+        || (soc_sc > cfg.guards.soc_sc_high && delta_w < 0.0);
     let delta_sc_w = if sc_guarded {
         0.0
     } else {
@@ -168,10 +168,10 @@ pub(crate) fn pure_rule_because(
         return battery_only(p_demand_w, Fault::NonFiniteRule, limits);
     }
     let mut p_sc_w = rule.p_sc_w(p_demand_w);
-    if soc_sc < cfg.soc_sc_low {
+    if soc_sc < cfg.guards.soc_sc_low {
         p_sc_w = p_sc_w.min(0.0);
     }
-    if soc_sc > cfg.soc_sc_high {
+    if soc_sc > cfg.guards.soc_sc_high {
         p_sc_w = p_sc_w.max(0.0);
     }
     let p_bat_w = p_demand_w - p_sc_w;

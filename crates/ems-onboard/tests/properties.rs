@@ -142,7 +142,7 @@ proptest! {
                 p_bat_ref_w: demand_ref.iter().map(|d| d - sc_ref).collect(),
                 p_demand_ref_w: demand_ref,
                 p_sc_ref_w: vec![sc_ref; n],
-                rule: r,
+                rule: Some(r),
             }).unwrap();
         }
         let split = ctl.step(now_s, p_demand_w, s, &l);
@@ -171,7 +171,7 @@ proptest! {
             p_demand_ref_w: vec![1e5; 10],
             p_bat_ref_w: vec![4e4; 10],
             p_sc_ref_w: vec![6e4; 10],
-            rule: Rule { slope: 0.6, intercept_w: 0.0 },
+            rule: Some(Rule { slope: 0.6, intercept_w: 0.0 }),
         }).unwrap();
         let split = ctl.step(now_s, p_demand_w, s, &l);
         prop_assert!(!split.p_bat_w.is_nan() && !split.p_sc_w.is_nan() && !split.p_unserved_w.is_nan(), "{:?}", split);

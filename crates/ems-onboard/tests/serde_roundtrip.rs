@@ -2,7 +2,7 @@
 //! and configuration type survives a serde round trip unchanged.
 
 use ems_onboard::{
-    ControllerConfig, FallbackReason, Fault, Mode, PowerLimits, Reference, Rule, Split,
+    ControllerConfig, FallbackReason, Fault, Mode, PowerLimits, Reference, Rule, SocGuards, Split,
 };
 
 fn round_trip<T>(value: &T) -> T
@@ -31,10 +31,10 @@ fn reference_round_trips() {
         p_demand_ref_w: vec![0.0, 51_234.5, -80_000.25],
         p_bat_ref_w: vec![-1.0e-3, 20_000.0, -30_000.0],
         p_sc_ref_w: vec![1.0e-3, 31_234.5, -50_000.25],
-        rule: Rule {
+        rule: Some(Rule {
             slope: 0.6,
             intercept_w: -2_000.0,
-        },
+        }),
     };
     assert_eq!(round_trip(&reference), reference);
 }
@@ -42,8 +42,10 @@ fn reference_round_trips() {
 #[test]
 fn config_round_trips_and_missing_fields_take_the_defaults() {
     let cfg = ControllerConfig {
-        soc_sc_low: 0.55,
-        soc_sc_high: 0.95,
+        guards: SocGuards {
+            soc_sc_low: 0.55,
+            soc_sc_high: 0.95,
+        },
         default_rule: Rule {
             slope: 0.4,
             intercept_w: 500.0,
@@ -54,7 +56,10 @@ fn config_round_trips_and_missing_fields_take_the_defaults() {
     assert_eq!(
         partial,
         ControllerConfig {
-            soc_sc_low: 0.6,
+            guards: SocGuards {
+                soc_sc_low: 0.6,
+                ..SocGuards::DEFAULT
+            },
             ..ControllerConfig::default()
         }
     );

@@ -60,10 +60,10 @@ fn step_allocates_nothing_in_any_mode() {
         p_demand_ref_w: vec![1e5; 1200],
         p_bat_ref_w: vec![4e4; 1200],
         p_sc_ref_w: vec![6e4; 1200],
-        rule: Rule {
+        rule: Some(Rule {
             slope: 0.6,
             intercept_w: -2e3,
-        },
+        }),
     })
     .unwrap();
     let before = allocations();

@@ -20,6 +20,40 @@ pub struct PlantState {
     pub soc_sc: f64,
 }
 
+impl PlantState {
+    /// Where every compared trip starts (SPEC §4.5): SOC_bat 0.60, SOC_sc 0.80.
+    pub const TRIP_START: PlantState = PlantState {
+        soc_bat: hess_model::TRIP_START_SOC_BAT,
+        soc_sc: hess_model::TRIP_START_SOC_SC,
+    };
+}
+
+/// What a trip cost and where it left the stores: the figures every strategy, simulated or
+/// driven, is reported and compared on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TripCost {
+    /// Cost of the trip itself, USD, split.
+    pub cost: StageCost,
+    /// Cost of bringing SOC_sc back to its target afterwards, USD ([`settle`]).
+    pub settlement: StageCost,
+    /// `cost + settlement`, USD: the figure strategies are compared on.
+    pub settled_usd: f64,
+    /// SOC_sc at the start of the trip.
+    pub soc_sc_start: f64,
+    /// SOC_sc at the end of the trip (before settlement).
+    pub soc_sc_end: f64,
+    /// Lowest SOC_sc during the trip.
+    pub soc_sc_min: f64,
+    /// Highest SOC_sc during the trip.
+    pub soc_sc_max: f64,
+    /// Battery SOC at the end of the trip.
+    pub soc_bat_end: f64,
+    /// Highest battery C-rate.
+    pub peak_c_rate: f64,
+    /// Demand neither store could serve, J (0 in normal operation).
+    pub unserved_j: f64,
+}
+
 /// One simulated step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StepRecord {
@@ -58,6 +92,7 @@ pub struct TimeSeries {
 #[derive(Debug, Clone)]
 pub struct Plant {
     model: BusModel,
+    start: PlantState,
     state: PlantState,
     age_factor: f64,
     dt_s: f64,
@@ -87,6 +122,7 @@ impl Plant {
         );
         Self {
             model,
+            start: state,
             state,
             age_factor,
             dt_s,
@@ -118,6 +154,29 @@ impl Plant {
     /// Present state.
     pub fn state(&self) -> PlantState {
         self.state
+    }
+
+    /// The state the plant was built in.
+    pub fn start(&self) -> PlantState {
+        self.start
+    }
+
+    /// The trip's cost so far and its settlement to `target_soc_sc` at `settle_power_w` (W).
+    pub fn trip_cost(&self, target_soc_sc: f64, settle_power_w: f64) -> TripCost {
+        let settlement = settle(self, target_soc_sc, settle_power_w);
+        let cost = self.total;
+        TripCost {
+            cost,
+            settlement,
+            settled_usd: cost.total_usd() + settlement.total_usd(),
+            soc_sc_start: self.start.soc_sc,
+            soc_sc_end: self.state.soc_sc,
+            soc_sc_min: self.soc_sc_min,
+            soc_sc_max: self.soc_sc_max,
+            soc_bat_end: self.state.soc_bat,
+            peak_c_rate: self.peak_c_rate,
+            unserved_j: self.unserved_j,
+        }
     }
 
     /// Cost so far, USD.
@@ -308,9 +367,16 @@ mod tests {
         for _ in 0..30 {
             p.step(80_000.0, 0.0, 80_000.0);
         }
-        let s = settle(&p, 0.8, 20_000.0);
+        let s = settle(&p, 0.8, hess_model::SETTLEMENT_POWER_W);
         assert!(s.total_usd() > 0.0);
-        assert_eq!(settle(&plant(0.8), 0.8, 20_000.0).total_usd(), 0.0);
+        let c = p.trip_cost(0.8, hess_model::SETTLEMENT_POWER_W);
+        assert_eq!(c.settlement, s);
+        assert_eq!(c.settled_usd, p.total().total_usd() + s.total_usd());
+        assert_eq!((c.soc_sc_start, c.soc_sc_end), (0.8, p.state().soc_sc));
+        assert_eq!(
+            settle(&plant(0.8), 0.8, hess_model::SETTLEMENT_POWER_W).total_usd(),
+            0.0
+        );
     }
 }
 

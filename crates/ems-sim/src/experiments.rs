@@ -5,8 +5,8 @@ use hess_model::{BusModel, DriveCycle};
 use serde::{Deserialize, Serialize};
 
 use crate::strategies::{
-    open_loop_run, plan_full_trip, rule_table, run_strategy, RulePoint, Scenario, SimConfig,
-    SimError, Strategy, StrategyResult,
+    open_loop_run, plan_full_trip, planner, rule_table, run_strategy, RulePoint, Scenario,
+    SimConfig, SimError, Strategy, StrategyResult,
 };
 use ems_plant::PlantState;
 
@@ -48,8 +48,8 @@ impl ComparisonReport {
             .results
             .iter()
             .find(|x| x.strategy == Strategy::OptimalDp)
-            .map_or(f64::NAN, |x| x.settled_usd);
-        (r.settled_usd - opt) / opt * 100.0
+            .map_or(f64::NAN, |x| x.trip.settled_usd);
+        (r.trip.settled_usd - opt) / opt * 100.0
     }
 }
 
@@ -68,31 +68,41 @@ pub type Progress<'a> = &'a (dyn Fn(&str) + Sync);
 
 fn effect(right: StrategyResult, wrong: StrategyResult) -> EffectReport {
     EffectReport {
-        cost_planned_right_usd: right.settled_usd,
-        cost_planned_wrong_usd: wrong.settled_usd,
-        extra_cost_pct: (wrong.settled_usd - right.settled_usd) / right.settled_usd * 100.0,
+        cost_planned_right_usd: right.trip.settled_usd,
+        cost_planned_wrong_usd: wrong.trip.settled_usd,
+        extra_cost_pct: (wrong.trip.settled_usd - right.trip.settled_usd) / right.trip.settled_usd
+            * 100.0,
         runs: vec![right, wrong],
     }
 }
 
-/// A full-trip DP planned on `(planned_demand, q_planned)` and executed open loop
-/// on `actual_demand` with a battery of `q_actual`.
+/// A full-trip DP planned on `planned_demand` (at PLF `plf_planned`) for a battery of
+/// `soh_planned`, executed open loop on `actual_demand` with a battery of `soh_actual`.
+#[allow(clippy::too_many_arguments)]
 fn plan_then_run(
     model: &BusModel,
+    cycle: &DriveCycle,
     planned_demand: &[f64],
-    q_planned: f64,
+    plf_planned: f64,
+    soh_planned: f64,
     actual_demand: &[f64],
-    q_actual: f64,
+    soh_actual: f64,
     start: PlantState,
     cfg: &SimConfig,
 ) -> Result<StrategyResult, SimError> {
-    let (_, plan) = plan_full_trip(model, planned_demand, start, q_planned, cfg)?;
+    let planner = planner(model, cfg)?;
+    let scenario = Scenario {
+        soh: soh_planned,
+        start,
+        ..Scenario::new(cycle.clone(), plf_planned, plf_planned)
+    };
+    let (_, plan) = plan_full_trip(&planner, planned_demand, plf_planned, &scenario)?;
     Ok(open_loop_run(
         model,
         actual_demand,
         &plan.p_sc_w(),
         start,
-        q_actual,
+        model.cost.aging().q_loss_from_soh(soh_actual),
         cfg,
         Strategy::OptimalDp,
     ))
@@ -105,12 +115,11 @@ pub fn loading_effect(
     start: PlantState,
     cfg: &SimConfig,
 ) -> Result<EffectReport, SimError> {
-    let q = model.cost.aging().q_loss_from_soh(1.0);
     let actual = model.vehicle.demand_profile_w(cycle, 1.0);
     let empty = model.vehicle.demand_profile_w(cycle, 0.0);
     Ok(effect(
-        plan_then_run(model, &actual, q, &actual, q, start, cfg)?,
-        plan_then_run(model, &empty, q, &actual, q, start, cfg)?,
+        plan_then_run(model, cycle, &actual, 1.0, 1.0, &actual, 1.0, start, cfg)?,
+        plan_then_run(model, cycle, &empty, 0.0, 1.0, &actual, 1.0, start, cfg)?,
     ))
 }
 
@@ -121,12 +130,10 @@ pub fn aging_effect(
     start: PlantState,
     cfg: &SimConfig,
 ) -> Result<EffectReport, SimError> {
-    let fresh = model.cost.aging().q_loss_from_soh(1.0);
-    let eol = model.cost.aging().q_loss_from_soh(0.0);
     let actual = model.vehicle.demand_profile_w(cycle, 1.0);
     Ok(effect(
-        plan_then_run(model, &actual, fresh, &actual, fresh, start, cfg)?,
-        plan_then_run(model, &actual, eol, &actual, fresh, start, cfg)?,
+        plan_then_run(model, cycle, &actual, 1.0, 1.0, &actual, 1.0, start, cfg)?,
+        plan_then_run(model, cycle, &actual, 1.0, 0.0, &actual, 1.0, start, cfg)?,
     ))
 }
 
@@ -138,7 +145,7 @@ pub fn reproduce(
     cfg: &SimConfig,
     progress: Progress<'_>,
 ) -> Result<ReproduceReport, SimError> {
-    let start = Scenario::new(cycle.clone(), 0.0, 0.0).start;
+    let start = PlantState::TRIP_START;
     progress("rules (Table 4)");
     let plfs: Vec<f64> = (0..=5).map(|i| i as f64 * 0.2).collect();
     let rules = rule_table(model, cycle, &plfs, start, cfg)?;

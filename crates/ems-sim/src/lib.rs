@@ -15,12 +15,19 @@
 //!
 //! Costs are compared *settled*: after the trip the supercapacitor is brought
 //! back to its start SOC at a fixed power from (or into) the battery.
+//!
+//! The proposed strategy is not simulated by a loop of its own: it is the vehicle's trip loop
+//! (`ems-trip`) with the planning pipeline (`ems-plan`) answering in process
+//! ([`InProcessCloud`]), the same two pieces the bus and the cloud run over HTTP.
 
 pub mod experiments;
+mod in_process;
 mod strategies;
 
-pub use ems_plant::{Plant, PlantState, StepRecord, TimeSeries};
+pub use ems_plan::{PlannerConfig, PlanningMode};
+pub use ems_plant::{Plant, PlantState, StepRecord, TimeSeries, TripCost};
+pub use in_process::InProcessCloud;
 pub use strategies::{
-    nominal_rule, open_loop_run, plan_full_trip, rule_table, run_strategy, settle, PlanningMode,
+    nominal_rule, open_loop_run, plan_full_trip, planner, rule_table, run_strategy, settle,
     RulePoint, Scenario, SimConfig, SimError, Strategy, StrategyResult,
 };

@@ -1,12 +1,15 @@
 //! The strategies of §4.5 run in closed loop on a [`Plant`], plus the open-loop
 //! runs of §4.1-4.2 (a plan made for one condition, executed in another).
 
-use ems_dp::{fit_rule, solve, DpConfig, DpError, DpProblem, Plan, ValueTable};
-use ems_onboard::{pure_rule, ControllerConfig, OnboardController, Reference, Rule};
-use hess_model::{BusModel, DriveCycle, StageCost};
+use ems_dp::{Plan, ValueTable};
+use ems_onboard::{pure_rule, ControllerConfig, Rule};
+use ems_plan::{fit_rule, PlanError, Planner, PlannerConfig, Route, RuleFit, TableCondition};
+use ems_plant::{Plant, PlantState, TimeSeries, TripCost};
+use ems_trip::{LogicalTime, TripError, TripProbe, TripSpec};
+use hess_model::{BusModel, DriveCycle};
 use serde::{Deserialize, Serialize};
 
-use ems_plant::{Plant, PlantState, TimeSeries};
+use crate::in_process::InProcessCloud;
 
 /// Why a simulation could not run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -14,13 +17,29 @@ pub enum SimError {
     #[error("scenario `{field}`: {reason}")]
     BadScenario { field: &'static str, reason: String },
     #[error("planner: {0}")]
-    Dp(#[from] DpError),
+    Plan(#[from] PlanError),
     #[error("onboard controller: {0}")]
     Controller(String),
     #[error(
         "rule extraction: the nominal DP trajectory has a constant demand, no rule can be fitted"
     )]
     NoRule,
+}
+
+impl From<ems_dp::DpError> for SimError {
+    fn from(e: ems_dp::DpError) -> Self {
+        SimError::Plan(e.into())
+    }
+}
+
+impl From<TripError<PlanError>> for SimError {
+    fn from(e: TripError<PlanError>) -> Self {
+        match e {
+            TripError::Source(p) => SimError::Plan(p),
+            TripError::BadSpec { field, reason } => SimError::BadScenario { field, reason },
+            TripError::Controller(c) => SimError::Controller(c.to_string()),
+        }
+    }
 }
 
 /// One trip to simulate.
@@ -39,17 +58,14 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// A trip on `cycle` with SPEC.md's start state (SOC_bat 0.60, SOC_sc 0.80) and a new battery.
+    /// A trip on `cycle` with SPEC.md's start state ([`PlantState::TRIP_START`]) and a new battery.
     pub fn new(cycle: DriveCycle, true_plf: f64, predicted_plf: f64) -> Self {
         Self {
             cycle,
             true_plf,
             predicted_plf,
             soh: 1.0,
-            start: PlantState {
-                soc_bat: 0.60,
-                soc_sc: 0.80,
-            },
+            start: PlantState::TRIP_START,
         }
     }
 
@@ -70,53 +86,40 @@ impl Scenario {
         frac("start.soc_bat", self.start.soc_bat)?;
         frac("start.soc_sc", self.start.soc_sc)
     }
-}
 
-/// How the proposed strategy's cloud plans.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlanningMode {
-    /// The paper's block MPC: a new DP over the next `horizon_s` at every re-plan.
-    Receding,
-    /// One full-trip value table on the predicted demand, rolled out from the
-    /// actual state at every re-plan (the table a fleet can share).
-    SharedTable,
+    /// The condition of a full-trip table at `plf` for this trip's battery and start state.
+    fn condition(&self, plf: f64) -> TableCondition {
+        TableCondition {
+            plf,
+            soh: self.soh,
+            soc_bat: self.start.soc_bat,
+            soc_sc_target: self.start.soc_sc,
+        }
+    }
 }
 
 /// Settings of a simulation; defaults from SPEC.md.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// DP grid and weights.
-    pub dp: DpConfig,
-    /// Planning horizon, s (= steps of the 1 Hz drive cycle).
-    pub horizon_s: usize,
-    /// Re-plan period, s (= steps; the onboard controller follows each plan this long).
-    pub replan_s: usize,
+    /// The planning pipeline of the proposed strategy (DP grid, mode, horizon, re-plan
+    /// period `valid_for_s`, rule guards); the other strategies use its DP settings too.
+    pub planner: PlannerConfig,
     /// Power of the post-trip supercapacitor settlement, W.
     pub settle_power_w: f64,
     /// PLF at which the pure rule-based strategy's rule is extracted.
     pub nominal_plf: f64,
     /// Onboard SOC guards and default rule.
     pub controller: ControllerConfig,
-    /// Planning mode of the proposed strategy.
-    pub planning: PlanningMode,
-    /// Below this demand standard deviation (W) a horizon's rule fit is singular
-    /// and the previous rule is kept.
-    pub min_demand_std_w: f64,
 }
 
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
-            dp: DpConfig::default(),
-            horizon_s: 1200,
-            replan_s: 60,
-            settle_power_w: 20_000.0,
+            planner: PlannerConfig::default(),
+            settle_power_w: hess_model::SETTLEMENT_POWER_W,
             nominal_plf: 0.5,
             controller: ControllerConfig::default(),
-            planning: PlanningMode::Receding,
-            min_demand_std_w: 1_000.0,
         }
     }
 }
@@ -160,22 +163,9 @@ impl Strategy {
 pub struct StrategyResult {
     /// Which strategy.
     pub strategy: Strategy,
-    /// Cost of the trip itself, USD, split.
-    pub raw: StageCost,
-    /// Cost of bringing SOC_sc back to its start value afterwards, USD.
-    pub settlement: StageCost,
-    /// Raw + settlement, USD: the figure strategies are compared on.
-    pub settled_usd: f64,
-    /// SOC_sc at the end of the trip (before settlement).
-    pub end_soc_sc: f64,
-    /// Lowest SOC_sc during the trip.
-    pub soc_sc_min: f64,
-    /// Highest SOC_sc during the trip.
-    pub soc_sc_max: f64,
-    /// Highest battery C-rate.
-    pub peak_c_rate: f64,
-    /// Demand neither store could serve, J (0 in normal operation).
-    pub unserved_j: f64,
+    /// Cost, settlement and SOC range of the trip.
+    #[serde(flatten)]
+    pub trip: TripCost,
     /// Number of cloud plans used (proposed strategy; 1 for a full-trip DP).
     pub plans: usize,
     /// The rule in force at the end of the trip (rule-based and proposed).
@@ -193,19 +183,9 @@ impl StrategyResult {
         plans: usize,
         rule: Option<Rule>,
     ) -> Self {
-        let settlement = settle(plant, target_soc_sc, cfg.settle_power_w);
-        let raw = plant.total();
-        let (soc_sc_min, soc_sc_max) = plant.soc_sc_range();
         Self {
             strategy,
-            raw,
-            settlement,
-            settled_usd: raw.total_usd() + settlement.total_usd(),
-            end_soc_sc: plant.state().soc_sc,
-            soc_sc_min,
-            soc_sc_max,
-            peak_c_rate: plant.peak_c_rate(),
-            unserved_j: plant.unserved_j(),
+            trip: plant.trip_cost(target_soc_sc, cfg.settle_power_w),
             plans,
             rule,
             series: plant.series().cloned().unwrap_or_default(),
@@ -215,24 +195,24 @@ impl StrategyResult {
 
 pub use ems_plant::settle;
 
-/// Solves a full-trip DP on `demand` from `start` and rolls it out.
+/// The planner of a simulation.
+pub fn planner(model: &BusModel, cfg: &SimConfig) -> Result<Planner, SimError> {
+    Ok(Planner::new(model.clone(), cfg.planner.clone())?)
+}
+
+/// Solves a full-trip DP on `demand` (the demand of `scenario`'s route at `plf`, W per step)
+/// from the trip's start state, and rolls it out over the whole trip.
 pub fn plan_full_trip(
-    model: &BusModel,
+    planner: &Planner,
     demand: &[f64],
-    start: PlantState,
-    q_loss: f64,
-    cfg: &SimConfig,
+    plf: f64,
+    scenario: &Scenario,
 ) -> Result<(ValueTable, Plan), SimError> {
-    let problem = DpProblem {
-        model,
-        p_demand_w: demand,
-        soc_bat: start.soc_bat,
-        q_loss,
-        soc_sc_target: start.soc_sc,
-    };
-    let table = solve(&problem, &cfg.dp)?;
-    let plan = table.roll_out(0, start.soc_sc, usize::MAX)?;
-    Ok((table, plan))
+    let solved = planner.solve_on_demand(demand, scenario.condition(plf))?;
+    let plan = solved
+        .table
+        .roll_out(0, scenario.start.soc_sc, usize::MAX)?;
+    Ok((solved.table, plan))
 }
 
 /// Clamps the supercapacitor power to the plant's limits first and gives the
@@ -255,11 +235,21 @@ pub fn open_loop_run(
     cfg: &SimConfig,
     strategy: Strategy,
 ) -> StrategyResult {
-    let mut plant = Plant::new(model.clone(), start, q_loss_actual, cfg.dp.dt_s).recording();
+    let dt_s = cfg.planner.dp.dt_s;
+    let mut plant = Plant::new(model.clone(), start, q_loss_actual, dt_s).recording();
     for (&d, &p_sc) in actual_demand.iter().zip(p_sc_plan_w) {
         apply_sc_power(&mut plant, d, p_sc);
     }
     StrategyResult::from_plant(strategy, &plant, start.soc_sc, cfg, 1, None)
+}
+
+fn fit(plan: &Plan, cfg: &SimConfig) -> Result<RuleFit, SimError> {
+    fit_rule(
+        &plan.p_demand_w(),
+        &plan.p_sc_w(),
+        cfg.planner.min_demand_std_w,
+    )
+    .ok_or(SimError::NoRule)
 }
 
 /// The fixed rule of the pure rule-based strategy: fitted to a full-trip DP on
@@ -269,17 +259,12 @@ pub fn nominal_rule(
     scenario: &Scenario,
     cfg: &SimConfig,
 ) -> Result<Rule, SimError> {
-    let q_loss = model.cost.aging().q_loss_from_soh(scenario.soh);
+    let planner = planner(model, cfg)?;
     let demand = model
         .vehicle
         .demand_profile_w(&scenario.cycle, cfg.nominal_plf);
-    let (_, plan) = plan_full_trip(model, &demand, scenario.start, q_loss, cfg)?;
-    let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w)
-        .ok_or(SimError::NoRule)?;
-    Ok(Rule {
-        slope: fit.slope,
-        intercept_w: fit.intercept_w,
-    })
+    let (_, plan) = plan_full_trip(&planner, &demand, cfg.nominal_plf, scenario)?;
+    Ok(fit(&plan, cfg)?.rule)
 }
 
 /// A rule of Table 4.
@@ -287,15 +272,12 @@ pub fn nominal_rule(
 pub struct RulePoint {
     /// PLF of the DP the rule was fitted to.
     pub plf: f64,
-    /// Slope a.
-    pub slope: f64,
-    /// Intercept b, W.
-    pub intercept_w: f64,
-    /// R² of the fit.
-    pub r2: f64,
+    /// The rule and its fit (`slope`, `intercept_w` in W, `r2`).
+    #[serde(flatten)]
+    pub fit: RuleFit,
 }
 
-/// Table 4: the rule fitted to a full-trip DP on `cycle` at each PLF.
+/// Table 4: the rule fitted to a full-trip DP on `cycle` at each PLF (new battery, from `start`).
 pub fn rule_table(
     model: &BusModel,
     cycle: &DriveCycle,
@@ -303,21 +285,81 @@ pub fn rule_table(
     start: PlantState,
     cfg: &SimConfig,
 ) -> Result<Vec<RulePoint>, SimError> {
-    let q_loss = model.cost.aging().q_loss_from_soh(1.0);
+    let planner = planner(model, cfg)?;
+    let scenario = Scenario {
+        start,
+        ..Scenario::new(cycle.clone(), 0.0, 0.0)
+    };
     plfs.iter()
         .map(|&plf| {
             let demand = model.vehicle.demand_profile_w(cycle, plf);
-            let (_, plan) = plan_full_trip(model, &demand, start, q_loss, cfg)?;
-            let fit = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w)
-                .ok_or(SimError::NoRule)?;
+            let (_, plan) = plan_full_trip(&planner, &demand, plf, &scenario)?;
             Ok(RulePoint {
                 plf,
-                slope: fit.slope,
-                intercept_w: fit.intercept_w,
-                r2: fit.r2,
+                fit: fit(&plan, cfg)?,
             })
         })
         .collect()
+}
+
+/// Checks the settings a closed-loop run depends on.
+fn check(scenario: &Scenario, cfg: &SimConfig) -> Result<(), SimError> {
+    scenario.validate()?;
+    cfg.planner.validate()?;
+    // Horizons and re-plan periods count steps of the drive cycle; the DP must
+    // use the cycle's own step.
+    if (cfg.planner.dp.dt_s - scenario.cycle.dt_s()).abs() > 1e-12 {
+        return Err(SimError::BadScenario {
+            field: "planner.dp.dt_s",
+            reason: format!(
+                "{} s differs from the drive cycle's step {} s",
+                cfg.planner.dp.dt_s,
+                scenario.cycle.dt_s()
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The proposed strategy: the shared trip loop against the pipeline in process.
+fn run_proposed(
+    model: &BusModel,
+    scenario: &Scenario,
+    cfg: &SimConfig,
+    actual: &[f64],
+    plant: &mut Plant,
+) -> Result<(usize, Rule), SimError> {
+    let planner = planner(model, cfg)?;
+    let route = Route {
+        id: scenario.cycle.name().to_owned(),
+        version: 1,
+        cycle: scenario.cycle.clone(),
+    };
+    let mut cloud =
+        InProcessCloud::new(&planner, &route, scenario.condition(scenario.predicted_plf))?;
+    let dt_s = cfg.planner.dp.dt_s;
+    let spec = TripSpec {
+        bus_id: "simulated".into(),
+        route_id: route.id.clone(),
+        trip_start: String::new(),
+        soh: scenario.soh,
+        observed_plf: None,
+        soc_sc_target: scenario.start.soc_sc,
+        first_step: 0,
+        last_step: actual.len(),
+        dt_s,
+        poll_every_steps: ((cfg.planner.valid_for_s / dt_s).round() as usize).max(1),
+        controller: cfg.controller.clone(),
+    };
+    let log = ems_trip::run_ready(ems_trip::drive(
+        &spec,
+        actual,
+        plant,
+        &mut cloud,
+        &mut LogicalTime,
+        &TripProbe::default(),
+    ))?;
+    Ok((log.plans_installed as usize, log.final_rule))
 }
 
 /// Runs one strategy on a trip in closed loop.
@@ -327,56 +369,33 @@ pub fn run_strategy(
     scenario: &Scenario,
     cfg: &SimConfig,
 ) -> Result<StrategyResult, SimError> {
-    scenario.validate()?;
-    if cfg.replan_s == 0 || cfg.horizon_s == 0 || cfg.replan_s > cfg.horizon_s {
-        return Err(SimError::BadScenario {
-            field: "replan_s/horizon_s",
-            reason: format!(
-                "need 0 < replan_s <= horizon_s, got {} and {}",
-                cfg.replan_s, cfg.horizon_s
-            ),
-        });
-    }
-    // Horizons and re-plan periods count steps of the drive cycle; the DP must
-    // use the cycle's own step.
-    if (cfg.dp.dt_s - scenario.cycle.dt_s()).abs() > 1e-12 {
-        return Err(SimError::BadScenario {
-            field: "dp.dt_s",
-            reason: format!(
-                "{} s differs from the drive cycle's step {} s",
-                cfg.dp.dt_s,
-                scenario.cycle.dt_s()
-            ),
-        });
-    }
+    check(scenario, cfg)?;
     let q_loss = model.cost.aging().q_loss_from_soh(scenario.soh);
     let actual = model
         .vehicle
         .demand_profile_w(&scenario.cycle, scenario.true_plf);
-    let n = actual.len();
     let target = scenario.start.soc_sc;
-    let mut plant = Plant::new(model.clone(), scenario.start, q_loss, cfg.dp.dt_s).recording();
-    match strategy {
+    let dt_s = cfg.planner.dp.dt_s;
+    let mut plant = Plant::new(model.clone(), scenario.start, q_loss, dt_s).recording();
+    let (plans, rule) = match strategy {
         Strategy::BatteryOnly => {
             for &d in &actual {
                 apply_sc_power(&mut plant, d, 0.0);
             }
-            Ok(StrategyResult::from_plant(
-                strategy, &plant, target, cfg, 0, None,
-            ))
+            (0, None)
         }
         Strategy::OptimalDp => {
-            let (table, _) = plan_full_trip(model, &actual, scenario.start, q_loss, cfg)?;
+            let planner = planner(model, cfg)?;
+            let (table, _) = plan_full_trip(&planner, &actual, scenario.true_plf, scenario)?;
             // Feedback on the table: the optimal first control from the actual state.
+            let grid = table.soc_grid();
+            let (lo, hi) = (grid[0], grid[grid.len() - 1]);
             for (k, &d) in actual.iter().enumerate() {
-                let grid = table.soc_grid();
-                let x = plant.state().soc_sc.clamp(grid[0], grid[grid.len() - 1]);
+                let x = plant.state().soc_sc.clamp(lo, hi);
                 let first = table.roll_out(k, x, 1)?;
                 apply_sc_power(&mut plant, d, first.steps[0].p_sc_w);
             }
-            Ok(StrategyResult::from_plant(
-                strategy, &plant, target, cfg, 1, None,
-            ))
+            (1, None)
         }
         Strategy::RuleBased => {
             let rule = nominal_rule(model, scenario, cfg)?;
@@ -385,86 +404,14 @@ pub fn run_strategy(
                 let split = pure_rule(d, rule, plant.state().soc_sc, &cfg.controller, &lim);
                 plant.step(d, split.p_bat_w, split.p_sc_w);
             }
-            Ok(StrategyResult::from_plant(
-                strategy,
-                &plant,
-                target,
-                cfg,
-                0,
-                Some(rule),
-            ))
+            (0, Some(rule))
         }
         Strategy::Proposed => {
-            let predicted = model
-                .vehicle
-                .demand_profile_w(&scenario.cycle, scenario.predicted_plf);
-            let shared = match cfg.planning {
-                PlanningMode::SharedTable => {
-                    Some(plan_full_trip(model, &predicted, scenario.start, q_loss, cfg)?.0)
-                }
-                PlanningMode::Receding => None,
-            };
-            let mut ctrl = OnboardController::new(cfg.controller.clone())
-                .map_err(|e| SimError::Controller(e.to_string()))?;
-            let mut plans = 0;
-            for k in 0..n {
-                if k % cfg.replan_s == 0 {
-                    let state = plant.state();
-                    let plan = match &shared {
-                        Some(table) => table.roll_out(
-                            k,
-                            state.soc_sc.max(table.soc_grid()[0]),
-                            cfg.horizon_s,
-                        )?,
-                        None => {
-                            let end = (k + cfg.horizon_s).min(n);
-                            let problem = DpProblem {
-                                model,
-                                p_demand_w: &predicted[k..end],
-                                soc_bat: state.soc_bat,
-                                q_loss,
-                                soc_sc_target: target,
-                            };
-                            let table = solve(&problem, &cfg.dp)?;
-                            table.roll_out(
-                                0,
-                                state.soc_sc.max(table.soc_grid()[0]),
-                                cfg.horizon_s,
-                            )?
-                        }
-                    };
-                    plans += 1;
-                    let rule = fit_rule(&plan.p_demand_w(), &plan.p_sc_w(), cfg.min_demand_std_w)
-                        .map(|f| Rule {
-                            slope: f.slope,
-                            intercept_w: f.intercept_w,
-                        })
-                        .unwrap_or_else(|| ctrl.last_rule());
-                    let reference = Reference {
-                        start_s: k as f64 * cfg.dp.dt_s,
-                        dt_s: cfg.dp.dt_s,
-                        valid_for_s: cfg.replan_s as f64 * cfg.dp.dt_s,
-                        p_demand_ref_w: plan.p_demand_w(),
-                        p_bat_ref_w: plan.p_bat_w(),
-                        p_sc_ref_w: plan.p_sc_w(),
-                        rule,
-                    };
-                    ctrl.install_reference(reference)
-                        .map_err(|e| SimError::Controller(e.to_string()))?;
-                }
-                let lim = plant.limits();
-                let split = ctrl.step(
-                    k as f64 * cfg.dp.dt_s,
-                    actual[k],
-                    plant.state().soc_sc,
-                    &lim,
-                );
-                plant.step(actual[k], split.p_bat_w, split.p_sc_w);
-            }
-            let rule = Some(ctrl.last_rule());
-            Ok(StrategyResult::from_plant(
-                strategy, &plant, target, cfg, plans, rule,
-            ))
+            let (plans, rule) = run_proposed(model, scenario, cfg, &actual, &mut plant)?;
+            (plans, Some(rule))
         }
-    }
+    };
+    Ok(StrategyResult::from_plant(
+        strategy, &plant, target, cfg, plans, rule,
+    ))
 }

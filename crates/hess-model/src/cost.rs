@@ -8,6 +8,7 @@ use crate::params::CostParams;
 
 /// Cost of a step (or a sum of steps), USD, split by cause.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StageCost {
     /// Battery capacity fade priced at the battery cost, USD.
     pub aging_usd: f64,

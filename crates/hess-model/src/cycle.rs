@@ -1,5 +1,7 @@
 //! Drive cycles: 1 Hz speed (and grade) profiles, loaded from CSV or generated.
 
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// Why a drive-cycle file was rejected. Every variant names the line (1-based,
@@ -264,7 +266,7 @@ impl DriveCycle {
     /// A deterministic synthetic city-bus cycle (the embedded default route).
     pub fn synthetic(p: &SyntheticCycleParams) -> Result<Self, CycleError> {
         p.validate()?;
-        let mut rng = SplitMix64::new(p.seed);
+        let mut rng = SplitMix64::seed_from_u64(p.seed);
         let n = p.duration_s as usize;
         let mut v = Vec::with_capacity(n + 1);
         v.push(0.0);
@@ -272,14 +274,13 @@ impl DriveCycle {
         // Legs are drawn until the duration is filled; the last one is cut short
         // with a brake so the trip ends standing.
         while v.len() <= n {
-            let dwell = rng.range(p.dwell_s.0, p.dwell_s.1).round() as usize;
+            let dwell = uniform_in(&mut rng, p.dwell_s.0, p.dwell_s.1).round() as usize;
             v.resize(v.len() + dwell, 0.0);
-            let cruise = rng
-                .range(p.cruise_speed_mps.0, p.cruise_speed_mps.1)
+            let cruise = uniform_in(&mut rng, p.cruise_speed_mps.0, p.cruise_speed_mps.1)
                 .min(p.max_speed_mps);
-            let acc = rng.range(p.accel_mps2.0, p.accel_mps2.1);
-            let dec = rng.range(p.decel_mps2.0, p.decel_mps2.1);
-            let hold = rng.range(p.cruise_s.0, p.cruise_s.1).round() as usize;
+            let acc = uniform_in(&mut rng, p.accel_mps2.0, p.accel_mps2.1);
+            let dec = uniform_in(&mut rng, p.decel_mps2.0, p.decel_mps2.1);
+            let hold = uniform_in(&mut rng, p.cruise_s.0, p.cruise_s.1).round() as usize;
             let mut s = 0.0;
             while s < cruise {
                 s = (s + acc).min(cruise);
@@ -287,7 +288,7 @@ impl DriveCycle {
             }
             for _ in 0..hold {
                 // Small speed fluctuations while cruising, as in traffic.
-                let jitter = rng.range(-0.3, 0.3);
+                let jitter = uniform_in(&mut rng, -0.3, 0.3);
                 v.push((cruise + jitter).clamp(0.0, p.max_speed_mps));
             }
             let mut s = *v.last().unwrap_or(&0.0);
@@ -402,47 +403,33 @@ impl SyntheticCycleParams {
     }
 }
 
-/// SplitMix64: a tiny, well-known deterministic generator, so the cycle does
-/// not depend on a random-number crate's version.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    /// Seeds the generator.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.next_f64().max(1e-300);
-        let u2 = self.next_f64();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
+/// A uniform draw in `[lo, hi)` from the generator's next 53-bit float.
+///
+/// Written out (rather than `rand::distr::Uniform`, which draws 52 bits differently) so the
+/// synthetic route stays the same value-for-value across rand versions: figures the project
+/// publishes are computed on it.
+fn uniform_in(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.random::<f64>()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_generator_is_the_standard_splitmix64() {
+        // First outputs of SplitMix64 seeded with 0 (Vigna's reference implementation), and
+        // the 53-bit float of the first: the synthetic route depends on exactly this stream.
+        let mut rng = SplitMix64::seed_from_u64(0);
+        assert_eq!(rng.next_u64(), 0xE220_A839_7B1D_CDAF);
+        assert_eq!(rng.next_u64(), 0x6E78_9E6A_A1B9_65F4);
+        let mut rng = SplitMix64::seed_from_u64(0);
+        let u = rng.random::<f64>();
+        assert_eq!(
+            u,
+            (0xE220_A839_7B1D_CDAFu64 >> 11) as f64 / (1u64 << 53) as f64
+        );
+    }
 
     #[test]
     fn parses_a_small_file() {

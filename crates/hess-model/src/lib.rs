@@ -31,6 +31,17 @@ pub use params::{
 pub use supercap::SupercapPack;
 pub use vehicle::Vehicle;
 
+/// Battery SOC every compared trip starts at (SPEC "The comparison of §4.5"), fraction.
+pub const TRIP_START_SOC_BAT: f64 = 0.60;
+
+/// Supercapacitor SOC every compared trip starts at, and the default charge-sustaining target
+/// the plans bring it back to, fraction.
+pub const TRIP_START_SOC_SC: f64 = 0.80;
+
+/// Power at which the supercapacitor is brought back to its target after a trip, W: the
+/// "settled" cost of §4.5 and the DP's terminal condition price the same settlement.
+pub const SETTLEMENT_POWER_W: f64 = 20_000.0;
+
 /// A power that a store cannot deliver or absorb at its present state.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum Infeasible {

@@ -6,15 +6,17 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
-use hess_model::cycle::SplitMix64;
 use hess_model::DriveCycle;
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::SplitMix64;
 
-use crate::bus::{run_trip, BusConfig, MAX_TIME_SCALE};
 use crate::client::CloudClient;
+use crate::config::{parse_trip_start, BusConfig, MAX_TIME_SCALE};
 use crate::fleet::{run_fleet, FleetConfig};
 use crate::plant::PlantState;
 use crate::stats::Stats;
 use crate::traffic::TrafficParams;
+use crate::trip::run_trip;
 
 /// The vehicle side of the cloud EMS: a virtual hybrid bus (or fleet) that plans with the cloud.
 #[derive(Debug, Parser)]
@@ -104,10 +106,10 @@ pub struct RunArgs {
     #[arg(long)]
     pub send_observed_plf: bool,
     /// Initial supercapacitor SOC, fraction in [0.5, 0.99].
-    #[arg(long, value_name = "X", default_value_t = 0.80, value_parser = number)]
+    #[arg(long, value_name = "X", default_value_t = PlantState::TRIP_START.soc_sc, value_parser = number)]
     pub soc_sc: f64,
     /// Initial battery SOC, fraction in [0.1, 0.9].
-    #[arg(long, value_name = "X", default_value_t = 0.60, value_parser = number)]
+    #[arg(long, value_name = "X", default_value_t = PlantState::TRIP_START.soc_bat, value_parser = number)]
     pub soc_bat: f64,
     /// Battery state of health, fraction.
     #[arg(long, value_name = "X", default_value_t = 1.0, value_parser = fraction)]
@@ -167,13 +169,13 @@ pub struct FleetArgs {
 impl RunArgs {
     /// The bus configuration these flags describe (validated).
     pub fn bus_config(&self) -> anyhow::Result<BusConfig> {
-        let actual_plf = self
-            .actual_plf
-            .unwrap_or_else(|| SplitMix64::new(self.seed ^ 0x0070_6c66).range(0.2, 0.9));
+        let actual_plf = self.actual_plf.unwrap_or_else(|| {
+            SplitMix64::seed_from_u64(self.seed ^ 0x0070_6c66).random_range(0.2..=0.9)
+        });
         let cfg = BusConfig {
             bus_id: self.bus_id.clone(),
             route_id: self.route.clone(),
-            trip_start: self.trip_start.clone(),
+            trip_start: parse_trip_start(&self.trip_start)?,
             time_scale: self.time_scale,
             seed: self.seed,
             actual_plf,

@@ -2,14 +2,15 @@
 //! deadline, failures sorted into the kinds the fleet report counts, and the
 //! retry schedule (exponential backoff with jitter).
 //!
-//! Retrying is the caller's loop ([`crate::bus`]'s planner task), because only
+//! Retrying is the caller's loop ([`crate::poller`]'s task), because only
 //! it knows whether a newer bus state has superseded the one being retried.
 
 use std::time::Duration;
 
 use ems_api::{ErrorBody, PlanRequest, PlanResponse, RouteDetail, RouteList};
-use hess_model::cycle::SplitMix64;
 use hess_model::DriveCycle;
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// How a request failed, sorted as the fleet report counts them.
@@ -102,17 +103,12 @@ impl RetryPolicy {
     /// half of `min(max, base·2^retry)` fixed and half uniform, so buses that
     /// failed together do not come back together. A `Retry-After` is honoured
     /// up to `max_delay_ms`.
-    pub fn delay(
-        &self,
-        retry: u32,
-        rng: &mut SplitMix64,
-        retry_after: Option<Duration>,
-    ) -> Duration {
+    pub fn delay(&self, retry: u32, rng: &mut impl Rng, retry_after: Option<Duration>) -> Duration {
         let exp = self
             .base_delay_ms
             .saturating_mul(1u64 << retry.min(30))
             .min(self.max_delay_ms);
-        let jittered = exp as f64 * (0.5 + 0.5 * rng.next_f64());
+        let jittered = exp as f64 * (0.5 + 0.5 * rng.random::<f64>());
         let floor = retry_after
             .map_or(0.0, |d| d.as_millis() as f64)
             .min(self.max_delay_ms as f64);
@@ -273,7 +269,7 @@ impl CloudClient {
         policy: &RetryPolicy,
         seed: u64,
     ) -> anyhow::Result<DriveCycle> {
-        let mut rng = SplitMix64::new(seed);
+        let mut rng = SplitMix64::seed_from_u64(seed);
         let mut retry = 0;
         loop {
             match self.route(id).await {
@@ -296,7 +292,7 @@ mod tests {
     #[test]
     fn backoff_grows_is_capped_and_jittered() {
         let p = RetryPolicy::default();
-        let mut rng = SplitMix64::new(1);
+        let mut rng = SplitMix64::seed_from_u64(1);
         let d0 = p.delay(0, &mut rng, None).as_millis();
         let d3 = p.delay(3, &mut rng, None).as_millis();
         let d10 = p.delay(10, &mut rng, None).as_millis();
@@ -313,7 +309,7 @@ mod tests {
     #[test]
     fn retry_after_is_honoured_up_to_the_cap() {
         let p = RetryPolicy::default();
-        let mut rng = SplitMix64::new(1);
+        let mut rng = SplitMix64::seed_from_u64(1);
         assert!(p.delay(0, &mut rng, Some(Duration::from_secs(1))) >= Duration::from_secs(1));
         assert!(p.delay(0, &mut rng, Some(Duration::from_secs(60))) <= Duration::from_secs(2));
     }

@@ -12,15 +12,20 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hess_model::cycle::SplitMix64;
+use chrono::{DateTime, FixedOffset, NaiveDate, TimeZone};
 use hess_model::DriveCycle;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::SplitMix64;
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{run_trip, BusConfig, BusProbe, BusReport};
 use crate::client::CloudClient;
+use crate::config::BusConfig;
 use crate::plant::PlantState;
+use crate::report::BusReport;
 use crate::stats::{ErrorCounts, LatencyMs, Stats};
+use crate::trip::run_trip;
+use crate::BusProbe;
 
 /// How the buses of a fleet differ. Ranges are uniform draws per bus.
 ///
@@ -38,9 +43,10 @@ pub struct FleetVariation {
     pub soh_choices: Vec<f64>,
     /// Local trip-start hours, one picked per bus (the cloud predicts the PLF by hour).
     pub trip_hours: Vec<u32>,
-    /// The day of the trips, `YYYY-MM-DD`, and its UTC offset.
-    pub trip_date: String,
-    pub utc_offset: String,
+    /// The day of the trips (local date).
+    pub trip_date: NaiveDate,
+    /// The local time's offset east of UTC, s (+08:00 = 28 800).
+    pub utc_offset_s: i32,
     /// Actual load factor range.
     pub actual_plf: (f64, f64),
     /// Actual load factor of the trips starting at an hour, where known (for
@@ -57,8 +63,8 @@ impl Default for FleetVariation {
             soc_bat: (0.58, 0.62),
             soh_choices: vec![1.0, 0.95, 0.90],
             trip_hours: vec![7, 8, 12, 17, 18],
-            trip_date: "2014-11-03".into(),
-            utc_offset: "+08:00".into(),
+            trip_date: NaiveDate::from_ymd_opt(2014, 11, 3).unwrap_or_default(),
+            utc_offset_s: 8 * 3600,
             actual_plf: (0.2, 0.9),
             actual_plf_by_hour: Vec::new(),
             join_under_way: true,
@@ -167,16 +173,25 @@ impl FleetConfig {
             ..self.bus.clone()
         };
         sample.validate()?;
-        self.trip_start(v.trip_hours[0]).validate()?;
+        for &h in &v.trip_hours {
+            self.trip_start(h)?;
+        }
         Ok(())
     }
 
-    fn trip_start(&self, hour: u32) -> BusConfig {
+    /// The start of a trip at local `hour` of the trip date.
+    fn trip_start(&self, hour: u32) -> anyhow::Result<DateTime<FixedOffset>> {
         let v = &self.variation;
-        BusConfig {
-            trip_start: format!("{}T{hour:02}:00:00{}", v.trip_date, v.utc_offset),
-            ..self.bus.clone()
-        }
+        let offset = FixedOffset::east_opt(v.utc_offset_s).ok_or_else(|| {
+            anyhow::anyhow!(
+                "variation.utc_offset_s {} must be within ±86 400 s",
+                v.utc_offset_s
+            )
+        })?;
+        v.trip_date
+            .and_hms_opt(hour, 0, 0)
+            .and_then(|t| offset.from_local_datetime(&t).single())
+            .ok_or_else(|| anyhow::anyhow!("variation.trip_hours: {hour} h is not a time of day"))
     }
 }
 
@@ -248,28 +263,34 @@ impl std::fmt::Display for FleetReport {
 }
 
 /// One bus's draws.
-fn bus_config(cfg: &FleetConfig, i: usize, route_id: &str, steps: usize) -> BusConfig {
+fn bus_config(
+    cfg: &FleetConfig,
+    i: usize,
+    route_id: &str,
+    steps: usize,
+) -> anyhow::Result<BusConfig> {
     let v = &cfg.variation;
-    let mut rng = SplitMix64::new(cfg.seed.wrapping_mul(0x9E37_79B9).wrapping_add(i as u64));
-    let hour = v.trip_hours[(rng.next_u64() % v.trip_hours.len() as u64) as usize];
-    let soh = v.soh_choices[(rng.next_u64() % v.soh_choices.len() as u64) as usize];
+    let mut rng =
+        SplitMix64::seed_from_u64(cfg.seed.wrapping_mul(0x9E37_79B9).wrapping_add(i as u64));
+    let hour = v.trip_hours[rng.random_range(0..v.trip_hours.len())];
+    let soh = v.soh_choices[rng.random_range(0..v.soh_choices.len())];
     let start = PlantState {
-        soc_bat: rng.range(v.soc_bat.0, v.soc_bat.1),
-        soc_sc: rng.range(v.soc_sc.0, v.soc_sc.1),
+        soc_bat: rng.random_range(v.soc_bat.0..=v.soc_bat.1),
+        soc_sc: rng.random_range(v.soc_sc.0..=v.soc_sc.1),
     };
     let start_position_s = if v.join_under_way {
-        (rng.next_u64() % steps.max(1) as u64) as usize
+        rng.random_range(0..steps.max(1))
     } else {
         0
     };
-    BusConfig {
+    Ok(BusConfig {
         bus_id: format!("bus-{i:05}"),
         route_id: route_id.to_owned(),
         time_scale: cfg.time_scale,
-        seed: rng.next_u64(),
+        seed: rng.random(),
         actual_plf: {
             // Draw either way, so a by-hour table does not shift the other draws.
-            let drawn = rng.range(v.actual_plf.0, v.actual_plf.1);
+            let drawn = rng.random_range(v.actual_plf.0..=v.actual_plf.1);
             v.actual_plf_by_hour
                 .iter()
                 .find(|(h, _)| *h == hour)
@@ -286,8 +307,9 @@ fn bus_config(cfg: &FleetConfig, i: usize, route_id: &str, steps: usize) -> BusC
         ),
         soh,
         start_position_s,
-        ..cfg.trip_start(hour)
-    }
+        trip_start: cfg.trip_start(hour)?,
+        ..cfg.bus.clone()
+    })
 }
 
 /// Drives one bus for `duration_s` simulated seconds, trip after trip.
@@ -310,18 +332,16 @@ async fn drive(
         // The next trip: from the terminus, with the state this one ended in,
         // starting when this one ended (the cloud predicts its load by hour).
         trip += 1;
-        if let Ok(t) = chrono::DateTime::parse_from_rfc3339(&bus.trip_start) {
-            let secs = (report.to_s - report.from_s).round() as i64;
-            if let Some(next) =
-                chrono::TimeDelta::try_seconds(secs).and_then(|d| t.checked_add_signed(d))
-            {
-                bus.trip_start = next.to_rfc3339();
-            }
+        let secs = (report.to_s - report.from_s).round() as i64;
+        if let Some(next) =
+            chrono::TimeDelta::try_seconds(secs).and_then(|d| bus.trip_start.checked_add_signed(d))
+        {
+            bus.trip_start = next;
         }
         bus.start_position_s = 0;
         bus.start = PlantState {
-            soc_bat: report.soc_bat_end.clamp(0.1, 0.9),
-            soc_sc: report.soc_sc_end.clamp(0.5, 0.99),
+            soc_bat: report.cost.soc_bat_end.clamp(0.1, 0.9),
+            soc_sc: report.cost.soc_sc_end.clamp(0.5, 0.99),
         };
         bus.seed = bus.seed.wrapping_add(trip);
         bus.bus_id = base_id.clone();
@@ -378,7 +398,7 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
     let mut tasks = tokio::task::JoinSet::new();
     for (i, probe) in probes.iter().enumerate() {
         let (route_id, route) = &routes[i % routes.len()];
-        let bus = bus_config(&cfg, i, route_id, route.steps());
+        let bus = bus_config(&cfg, i, route_id, route.steps())?;
         let delay =
             Duration::from_secs_f64(cfg.stagger_s * i as f64 / cfg.buses as f64 / cfg.time_scale);
         let (route, client, stats, probe) =
@@ -405,7 +425,7 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
     let mut per_bus_cost = Vec::with_capacity(cfg.buses);
     while let Some(joined) = tasks.join_next().await {
         let bus_trips = joined.map_err(|e| anyhow::anyhow!("a bus task failed: {e}"))??;
-        per_bus_cost.push(bus_trips.iter().map(|t| t.settled_usd).sum::<f64>());
+        per_bus_cost.push(bus_trips.iter().map(|t| t.cost.settled_usd).sum::<f64>());
         trips.extend(bus_trips);
     }
     ticker.abort();
@@ -426,10 +446,10 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
         },
         latency_ms: stats.latency_ms(),
         errors: stats.counters.errors(),
-        fallback_s_total: trips.iter().map(|t| t.fallback_s).sum(),
+        fallback_s_total: trips.iter().map(|t| t.log.fallback_s).sum(),
         cost_usd_mean: per_bus_cost.iter().sum::<f64>() / per_bus_cost.len().max(1) as f64,
-        soc_sc_min: fold(f64::INFINITY, f64::min, |t| t.soc_sc_min),
-        soc_sc_max: fold(f64::NEG_INFINITY, f64::max, |t| t.soc_sc_max),
+        soc_sc_min: fold(f64::INFINITY, f64::min, |t| t.cost.soc_sc_min),
+        soc_sc_max: fold(f64::NEG_INFINITY, f64::max, |t| t.cost.soc_sc_max),
         wall_s,
         trips,
     })
@@ -442,12 +462,12 @@ mod tests {
     #[test]
     fn buses_differ_but_draws_are_reproducible() {
         let cfg = FleetConfig::default();
-        let a = bus_config(&cfg, 0, "r", 1000);
-        let b = bus_config(&cfg, 1, "r", 1000);
+        let a = bus_config(&cfg, 0, "r", 1000).unwrap();
+        let b = bus_config(&cfg, 1, "r", 1000).unwrap();
         assert_ne!((a.start.soc_sc, a.seed), (b.start.soc_sc, b.seed));
-        assert_eq!(a, bus_config(&cfg, 0, "r", 1000));
+        assert_eq!(a, bus_config(&cfg, 0, "r", 1000).unwrap());
         a.validate().unwrap();
-        assert!(a.trip_start.starts_with("2014-11-03T"));
+        assert!(a.trip_start.to_rfc3339().starts_with("2014-11-03T"));
     }
 
     #[test]

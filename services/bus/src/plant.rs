@@ -3,4 +3,4 @@
 //! priced by one piece of code; `ems-plant` needs only the physics and the
 //! onboard controller's types, never the solver.
 
-pub use ems_plant::{settle, Plant, PlantState, StepRecord};
+pub use ems_plant::{settle, Plant, PlantState, StepRecord, TripCost};

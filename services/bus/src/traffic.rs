@@ -6,8 +6,10 @@
 //! bus meets this one. The difference is the prediction error the onboard
 //! controller corrects (paper §3.2.3).
 
-use hess_model::cycle::SplitMix64;
 use hess_model::{BusModel, DriveCycle};
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_xoshiro::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 /// How much the actual trip departs from the schedule.
@@ -85,7 +87,7 @@ pub fn actual_cycle(route: &DriveCycle, traffic: &TrafficParams, seed: u64) -> D
     let v = route.speed_mps();
     let g = route.grade_rad();
     let n = v.len();
-    let mut rng = SplitMix64::new(seed ^ 0x7261_6666_6963_0001);
+    let mut rng = SplitMix64::seed_from_u64(seed ^ 0x7261_6666_6963_0001);
     let (lo, hi) = traffic.stop_change_s;
     let rho = (-1.0 / traffic.speed_noise_corr_s).exp();
     let innovation = (1.0 - rho * rho).sqrt();
@@ -102,7 +104,7 @@ pub fn actual_cycle(route: &DriveCycle, traffic: &TrafficParams, seed: u64) -> D
             let change = if k == 0 || run_end == n || lo == hi {
                 0
             } else {
-                rng.range(lo, hi).round() as i64
+                rng.random_range(lo..=hi).round() as i64
             };
             let new_len = (len as i64 + change).max(1) as usize;
             for j in 0..new_len {
@@ -112,7 +114,7 @@ pub fn actual_cycle(route: &DriveCycle, traffic: &TrafficParams, seed: u64) -> D
             }
             k = run_end;
         } else {
-            noise = rho * noise + innovation * rng.normal();
+            noise = rho * noise + innovation * rng.sample::<f64, _>(StandardNormal);
             let factor = (1.0 + traffic.speed_noise_frac * noise).max(0.0);
             speed.push(v[k] * factor);
             grade.push(g[k]);

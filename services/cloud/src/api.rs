@@ -17,9 +17,10 @@ use ems_api::{
 use hess_model::{CycleError, DriveCycle};
 
 use crate::error::{ApiError, ApiJson};
-use crate::planner::PlanInput;
+use crate::planner::PlanJob;
 use crate::routes::valid_route_id;
 use crate::server::AppState;
+use ems_plan::BusState;
 
 /// Highest accepted route speed, m/s (180 km/h: far above any bus, far below overflow).
 pub const MAX_ROUTE_SPEED_MPS: f64 = 50.0;
@@ -47,7 +48,7 @@ fn parse_time(field: &str, text: &str) -> AppResult<DateTime<FixedOffset>> {
 }
 
 fn check_bus_id(id: &str) -> AppResult<()> {
-    if (1..=64).contains(&id.chars().count()) && !id.chars().any(char::is_control) {
+    if ems_api::valid_bus_id(id) {
         Ok(())
     } else {
         Err(ApiError::invalid(
@@ -59,7 +60,7 @@ fn check_bus_id(id: &str) -> AppResult<()> {
 
 impl AppState {
     /// Checks every field of a plan request and resolves the route and the PLF.
-    fn plan_input(&self, req: &PlanRequest) -> AppResult<PlanInput> {
+    fn plan_job(&self, req: &PlanRequest) -> AppResult<PlanJob> {
         check_bus_id(&req.bus_id)?;
         let soc_bat = finite_in("soc_bat", req.soc_bat, 0.0, 1.0)?;
         let (lo, hi) = self.planner.soc_sc_range();
@@ -101,14 +102,16 @@ impl AppState {
             Some(p) => (p, PlfSource::Observed),
             None => (predicted, PlfSource::Predicted),
         };
-        Ok(PlanInput {
+        Ok(PlanJob {
             bus_id: req.bus_id.clone(),
             route,
             start_step: req.position_s.floor() as usize,
-            soc_bat,
-            soc_sc,
-            soh,
-            soc_sc_target,
+            state: BusState {
+                soc_bat,
+                soc_sc,
+                soh,
+            },
+            soc_sc_target: soc_sc_target.unwrap_or(self.config.soc_sc_target),
             plf,
             predicted_plf: predicted,
             plf_source,
@@ -135,8 +138,8 @@ pub async fn plan(
 ) -> AppResult<Json<PlanResponse>> {
     let t0 = Instant::now();
     let ms = s.config.request_timeout_ms;
-    let input = s.plan_input(&req)?;
-    let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(input))
+    let job = s.plan_job(&req)?;
+    let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(job))
         .await
         .map_err(|_| ApiError::deadline(ms))??;
     s.metrics.plan_latency_s.observe(t0.elapsed().as_secs_f64());
@@ -264,7 +267,7 @@ pub async fn put_route(
     if !valid_route_id(&id) {
         return Err(ApiError::invalid(
             "id",
-            "a route id is 1-64 characters of [A-Za-z0-9._-]",
+            "a route id is 1-64 characters of [A-Za-z0-9._-], not starting with `.`",
         ));
     }
     let content_type = headers
@@ -336,8 +339,7 @@ pub async fn put_route(
         ));
     }
     let route = s.routes.put(&id, cycle);
-    let bytes = s.planner.cache().invalidate_route(&id);
-    s.metrics.cache_bytes.set(bytes as i64);
+    s.planner.cache().invalidate_route(&id);
     tracing::info!(route = %id, version = route.version, "route stored");
     Ok(Json(route.summary()))
 }
@@ -406,7 +408,11 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
     components(schemas(
         PlanRequest,
         PlanResponse,
+        ems_api::PlanRule,
         ems_api::Rule,
+        ems_api::SocGuards,
+        ems_api::StageCost,
+        ems_api::PlanningMode,
         ems_api::RuleSource,
         ems_api::PlfSource,
         ems_api::CostSplit,

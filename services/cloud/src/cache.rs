@@ -1,18 +1,26 @@
-//! The fleet's shared value tables: a memory-bounded LRU map from
-//! [`TableKey`] to a single-flight cell.
+//! The fleet's shared value tables: a memory-bounded LRU map from [`TableKey`] to a
+//! single-flight cell, with its own metrics.
 //!
-//! A full-trip value table depends on the route, the predicted demand (PLF),
-//! the battery's SOH and SOC (for OCV, R and aging) and the terminal target —
-//! not on any bus's supercapacitor state or position. Buses in the same
-//! condition therefore share one table: the first request for a key solves it,
-//! concurrent requests for that key wait on the same `OnceCell`, later ones
-//! roll out from it at once.
+//! A full-trip value table depends on the route, the predicted demand (PLF), the battery's
+//! SOH and SOC (for OCV, R and aging) and the terminal target — not on any bus's
+//! supercapacitor state or position. Buses in the same condition therefore share one table.
+//! [`TableCache::get_or_solve`] is the whole protocol: a cached table answers at once; the
+//! first request for a new key starts its solve in a task of its own (so the solve finishes
+//! and fills the cache even if that request gives up); concurrent requests for the key join
+//! that solve; and while it runs, the nearest solved condition of the same route answers
+//! instead, so a condition seen for the first time costs no bus a wait unless its route has
+//! no table at all yet.
 
 use std::collections::HashMap;
+use std::future::Future;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use ems_dp::ValueTable;
+use ems_plan::SolvedTable;
 use tokio::sync::OnceCell;
+
+use crate::error::ApiError;
+use crate::metrics::Metrics;
 
 /// What identifies a shared table. Buckets are integer indices (`round(x / width)`).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -28,19 +36,34 @@ pub struct TableKey {
     pub model_version: u64,
 }
 
-/// A solved table with the facts a plan reports about it.
-#[derive(Debug)]
-pub struct SolvedTable {
-    pub table: ValueTable,
-    /// Wall time of the backward pass, ms.
-    pub solve_ms: f64,
-    pub plf: f64,
-    pub soh: f64,
-    pub soc_bat: f64,
+/// How [`TableCache::get_or_solve`] found its table.
+#[derive(Debug, Clone)]
+pub enum Lookup {
+    /// The key's table was cached.
+    Hit(Arc<SolvedTable>),
+    /// Another request was solving the key; this one waited for that solve.
+    Joined(Arc<SolvedTable>),
+    /// This request solved the key.
+    Solved(Arc<SolvedTable>),
+    /// The nearest solved condition of the route, while the key's own solve runs behind.
+    Neighbour(Arc<SolvedTable>),
 }
 
-/// The single-flight cell of one key.
-pub type TableCell = Arc<OnceCell<Arc<SolvedTable>>>;
+impl Lookup {
+    /// The table found.
+    pub fn table(&self) -> &Arc<SolvedTable> {
+        match self {
+            Lookup::Hit(t) | Lookup::Joined(t) | Lookup::Solved(t) | Lookup::Neighbour(t) => t,
+        }
+    }
+
+    /// True when the table was solved before this request (for any bus).
+    pub fn reused(&self) -> bool {
+        !matches!(self, Lookup::Solved(_))
+    }
+}
+
+type TableCell = Arc<OnceCell<Arc<SolvedTable>>>;
 
 struct Slot {
     cell: TableCell,
@@ -59,15 +82,17 @@ struct Inner {
 pub struct TableCache {
     inner: Mutex<Inner>,
     capacity_bytes: usize,
+    metrics: Arc<Metrics>,
 }
 
 impl TableCache {
-    /// A cache holding at most `capacity_bytes` of tables (the newest table is
-    /// kept even when it alone is larger).
-    pub fn new(capacity_bytes: usize) -> Self {
+    /// A cache holding at most `capacity_bytes` of tables (the newest table is kept even when
+    /// it alone is larger), reporting into `metrics`.
+    pub fn new(capacity_bytes: usize, metrics: Arc<Metrics>) -> Self {
         Self {
             inner: Mutex::new(Inner::default()),
             capacity_bytes,
+            metrics,
         }
     }
 
@@ -75,8 +100,63 @@ impl TableCache {
         self.inner.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// The table of `key`, solving it with `solve` if nobody has (see the module doc).
+    pub async fn get_or_solve<F, Fut>(
+        self: &Arc<Self>,
+        key: TableKey,
+        solve: F,
+    ) -> Result<Lookup, ApiError>
+    where
+        F: FnOnce() -> Fut + Send + 'static,
+        Fut: Future<Output = Result<SolvedTable, ApiError>> + Send + 'static,
+    {
+        let cell = self.cell(&key);
+        if let Some(t) = cell.get() {
+            self.metrics.cache_hits.inc();
+            return Ok(Lookup::Hit(t.clone()));
+        }
+        let solved_here = Arc::new(AtomicBool::new(false));
+        let task = {
+            let (this, flag, key) = (self.clone(), solved_here.clone(), key.clone());
+            tokio::spawn(async move {
+                let result = cell
+                    .get_or_try_init(|| async {
+                        flag.store(true, Ordering::Relaxed);
+                        solve().await.map(Arc::new)
+                    })
+                    .await
+                    .cloned();
+                match &result {
+                    Ok(t) if flag.load(Ordering::Relaxed) => {
+                        this.filled(&key, t.table.memory_bytes())
+                    }
+                    Ok(_) => {}
+                    Err(_) => this.forget_if_empty(&key),
+                }
+                result
+            })
+        };
+        if let Some(near) = self.nearest(&key) {
+            // Dropping the handle detaches the task: the solve runs on.
+            drop(task);
+            self.metrics.cache_neighbour_hits.inc();
+            return Ok(Lookup::Neighbour(near));
+        }
+        self.metrics.cache_waiting.inc();
+        let joined = task.await;
+        self.metrics.cache_waiting.dec();
+        let table = joined.map_err(|_| ApiError::internal("solve task failed"))??;
+        if solved_here.load(Ordering::Relaxed) {
+            self.metrics.cache_misses.inc();
+            Ok(Lookup::Solved(table))
+        } else {
+            self.metrics.cache_hits.inc();
+            Ok(Lookup::Joined(table))
+        }
+    }
+
     /// The cell of `key`, created empty if absent; marks it recently used.
-    pub fn cell(&self, key: &TableKey) -> TableCell {
+    fn cell(&self, key: &TableKey) -> TableCell {
         let mut inner = self.lock();
         inner.clock += 1;
         let now = inner.clock;
@@ -89,9 +169,9 @@ impl TableCache {
         slot.cell.clone()
     }
 
-    /// Records the size of a freshly solved table and evicts least recently used
-    /// tables until the cache fits. Returns (evicted count, bytes held).
-    pub fn filled(&self, key: &TableKey, bytes: usize) -> (u64, usize) {
+    /// Records the size of a freshly solved table and evicts least recently used tables
+    /// until the cache fits.
+    fn filled(&self, key: &TableKey, bytes: usize) {
         let mut inner = self.lock();
         if let Some(slot) = inner.slots.get_mut(key) {
             let old = std::mem::replace(&mut slot.bytes, bytes);
@@ -111,17 +191,16 @@ impl TableCache {
                 evicted += 1;
             }
         }
-        (evicted, inner.bytes)
+        self.metrics.cache_evictions.inc_by(evicted);
+        self.metrics.cache_bytes.set(inner.bytes as i64);
     }
 
-    /// The solved table closest to `key` among those of the same route, route
-    /// version, model and target: nearest PLF bucket first, then battery SOC,
-    /// then SOH (the order of their effect on the optimal split: §4.2's loading
-    /// effect is large, §4.1's aging effect small). While `key`'s own table is
-    /// solved in the background, a roll-out from this one is a far better
-    /// reference than none — without a plan the bus runs the pure rule — and
-    /// the next poll gets the exact table.
-    pub fn nearest(&self, key: &TableKey) -> Option<Arc<SolvedTable>> {
+    /// The solved table closest to `key` among those of the same route, route version,
+    /// model and target: nearest PLF bucket first, then battery SOC, then SOH (the order of
+    /// their effect on the optimal split: §4.2's loading effect is large, §4.1's aging
+    /// effect small). A roll-out from it is a far better reference than none — without a
+    /// plan the bus runs the pure rule — and the next poll gets the exact table.
+    fn nearest(&self, key: &TableKey) -> Option<Arc<SolvedTable>> {
         let inner = self.lock();
         inner
             .slots
@@ -144,15 +223,15 @@ impl TableCache {
     }
 
     /// Forgets an empty cell whose solve failed, so the map does not grow with failures.
-    pub fn forget_if_empty(&self, key: &TableKey) {
+    fn forget_if_empty(&self, key: &TableKey) {
         let mut inner = self.lock();
         if inner.slots.get(key).is_some_and(|s| !s.cell.initialized()) {
             inner.slots.remove(key);
         }
     }
 
-    /// Drops every table of a route (it was replaced). Returns bytes held after.
-    pub fn invalidate_route(&self, route_id: &str) -> usize {
+    /// Drops every table of a route (it was replaced).
+    pub fn invalidate_route(&self, route_id: &str) {
         let mut inner = self.lock();
         let mut freed = 0;
         inner.slots.retain(|k, s| {
@@ -163,7 +242,7 @@ impl TableCache {
             keep
         });
         inner.bytes -= freed;
-        inner.bytes
+        self.metrics.cache_bytes.set(inner.bytes as i64);
     }
 
     /// Number of tables held (solved or being solved).
@@ -175,11 +254,17 @@ impl TableCache {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// Bytes held by solved tables.
+    pub fn bytes(&self) -> usize {
+        self.lock().bytes
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ems_plan::{Planner, PlannerConfig, Route, TableCondition};
 
     fn key(plf: i64) -> TableKey {
         TableKey {
@@ -193,54 +278,90 @@ mod tests {
         }
     }
 
-    fn solved() -> Arc<SolvedTable> {
-        let model = hess_model::BusModel::default();
-        let demand = vec![10_000.0; 3];
-        let mut cfg = ems_dp::DpConfig::default();
-        cfg.grid.soc_sc_points = 11;
-        cfg.grid.control_levels = 5;
-        let p = ems_dp::DpProblem {
-            model: &model,
-            p_demand_w: &demand,
-            soc_bat: 0.6,
-            q_loss: 1e-4,
-            soc_sc_target: 0.8,
+    fn solved() -> SolvedTable {
+        let mut config = PlannerConfig::default();
+        config.dp.grid.soc_sc_points = 11;
+        config.dp.grid.control_levels = 5;
+        let planner = Planner::new(hess_model::BusModel::default(), config).unwrap();
+        let route = Route {
+            id: "r".into(),
+            version: 1,
+            cycle: hess_model::DriveCycle::from_speeds("r", vec![0.0, 3.0, 6.0, 0.0]).unwrap(),
         };
-        let table = ems_dp::solve(&p, &cfg).unwrap();
-        Arc::new(SolvedTable {
-            table,
-            solve_ms: 0.0,
+        let condition = TableCondition {
             plf: 0.5,
             soh: 1.0,
             soc_bat: 0.6,
-        })
+            soc_sc_target: 0.8,
+        };
+        planner.solve_full_trip(&route, condition).unwrap()
     }
 
-    #[test]
-    fn least_recently_used_tables_are_evicted_to_fit() {
-        let cache = TableCache::new(250);
-        for plf in 0..3 {
-            let cell = cache.cell(&key(plf));
-            cell.set(solved()).unwrap();
-            cache.filled(&key(plf), 100);
-            // Touch the first so that the second is the oldest.
-            cache.cell(&key(0));
+    fn cache(bytes: usize) -> Arc<TableCache> {
+        Arc::new(TableCache::new(bytes, Arc::new(Metrics::new())))
+    }
+
+    #[tokio::test]
+    async fn a_second_lookup_hits_and_counts() {
+        let cache = cache(usize::MAX);
+        let first = cache
+            .get_or_solve(key(0), || async { Ok(solved()) })
+            .await
+            .unwrap();
+        assert!(matches!(first, Lookup::Solved(_)));
+        let second = cache
+            .get_or_solve(key(0), || async { panic!("must not solve again") })
+            .await
+            .unwrap();
+        assert!(matches!(second, Lookup::Hit(_)));
+        assert_eq!(
+            (
+                cache.metrics.cache_misses.get(),
+                cache.metrics.cache_hits.get()
+            ),
+            (1, 1)
+        );
+        assert!(cache.metrics.cache_bytes.get() > 0);
+    }
+
+    #[tokio::test]
+    async fn least_recently_used_tables_are_evicted_to_fit() {
+        let one = solved().table.memory_bytes();
+        // Room for two tables, not three.
+        let cache = cache(2 * one + one / 2);
+        for plf in [0, 50, 100] {
+            // Far-apart buckets with no neighbour answering: each solve is awaited.
+            let mut k = key(plf);
+            k.route_id = format!("r{plf}");
+            cache
+                .get_or_solve(k, || async { Ok(solved()) })
+                .await
+                .unwrap();
         }
         assert_eq!(cache.len(), 2);
-        assert!(cache.cell(&key(0)).initialized());
-        assert!(
-            !cache.cell(&key(1)).initialized(),
-            "key 1 was the least recently used"
-        );
+        assert_eq!(cache.metrics.cache_evictions.get(), 1);
+        assert_eq!(cache.bytes(), 2 * one);
     }
 
-    #[test]
-    fn invalidating_a_route_frees_its_tables() {
-        let cache = TableCache::new(1000);
-        let cell = cache.cell(&key(0));
-        cell.set(solved()).unwrap();
-        cache.filled(&key(0), 100);
-        assert_eq!(cache.invalidate_route("r"), 0);
+    #[tokio::test]
+    async fn a_failed_solve_leaves_no_cell_behind() {
+        let cache = cache(usize::MAX);
+        let r = cache
+            .get_or_solve(key(0), || async { Err(ApiError::internal("boom")) })
+            .await;
+        assert!(r.is_err());
         assert!(cache.is_empty());
+    }
+
+    #[tokio::test]
+    async fn invalidating_a_route_frees_its_tables() {
+        let cache = cache(usize::MAX);
+        cache
+            .get_or_solve(key(0), || async { Ok(solved()) })
+            .await
+            .unwrap();
+        cache.invalidate_route("r");
+        assert!(cache.is_empty());
+        assert_eq!(cache.metrics.cache_bytes.get(), 0);
     }
 }

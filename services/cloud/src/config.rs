@@ -9,27 +9,14 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use anyhow::Context;
+use ems_api::SocGuards;
+use ems_plan::PlannerConfig;
 use serde::{Deserialize, Serialize};
 
-/// How plans are computed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum PlanningMode {
-    /// Fleet sharing: cache the full-trip value table per (route, PLF, SOH,
-    /// battery SOC) bucket and roll out from each bus's state.
-    Shared,
-    /// The paper's receding horizon: one DP over the next horizon per request.
-    Receding,
-}
+pub use ems_api::PlanningMode;
 
-impl PlanningMode {
-    /// The name used on the wire and in metrics.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            PlanningMode::Shared => "shared",
-            PlanningMode::Receding => "receding",
-        }
-    }
+fn parse_planning(text: &str) -> Result<PlanningMode, String> {
+    text.parse()
 }
 
 /// Which PLF learner to train at start when no saved model is given.
@@ -108,8 +95,6 @@ pub struct Config {
     /// Guard SOCs sent with the rule (§3.2.3).
     pub rule_soc_sc_low: f64,
     pub rule_soc_sc_high: f64,
-    /// Test hook: every DP solve sleeps this long first, ms. Keep 0 in production.
-    pub test_solve_delay_ms: u64,
 }
 
 impl Default for Config {
@@ -130,15 +115,14 @@ impl Default for Config {
             planning: PlanningMode::Shared,
             body_limit_bytes: 4 * 1024 * 1024,
             max_route_samples: 4 * 3600 + 1,
-            horizon_s: 1200,
-            soc_sc_target: 0.80,
+            horizon_s: ems_api::PLAN_HORIZON_S,
+            soc_sc_target: ems_api::DEFAULT_SOC_SC_TARGET,
             plf_bucket: 0.02,
             soh_bucket: 0.01,
             soc_bat_bucket: 0.05,
-            min_demand_std_w: 1000.0,
-            rule_soc_sc_low: 0.51,
-            rule_soc_sc_high: 0.99,
-            test_solve_delay_ms: 0,
+            min_demand_std_w: ems_plan::MIN_DEMAND_STD_W,
+            rule_soc_sc_low: SocGuards::DEFAULT.soc_sc_low,
+            rule_soc_sc_high: SocGuards::DEFAULT.soc_sc_high,
         }
     }
 }
@@ -146,14 +130,17 @@ impl Default for Config {
 impl Config {
     /// Checks the settings once, naming the first bad one.
     pub fn validate(&self) -> anyhow::Result<()> {
-        let dp = self.dp_config();
-        dp.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let planner = self.planner_config();
+        planner
+            .guards
+            .validate()
+            .map_err(|e| anyhow::anyhow!("rule_soc_sc_low / rule_soc_sc_high: {e}"))?;
+        planner.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::ensure!(self.queue_bound >= 1, "queue_bound must be >= 1");
         anyhow::ensure!(
             self.request_timeout_ms >= 1,
             "request_timeout_ms must be >= 1"
         );
-        anyhow::ensure!(self.horizon_s >= 1, "horizon_s must be >= 1");
         anyhow::ensure!(
             self.max_route_samples >= 2,
             "max_route_samples must be >= 2"
@@ -168,35 +155,32 @@ impl Config {
                 "{name} {w} must be in (0, 1]"
             );
         }
-        let (lo, hi) = (dp.grid.soc_sc_min, dp.grid.soc_sc_max);
+        let (lo, hi) = (planner.dp.grid.soc_sc_min, planner.dp.grid.soc_sc_max);
         anyhow::ensure!(
             self.soc_sc_target.is_finite() && (lo..=hi).contains(&self.soc_sc_target),
             "soc_sc_target {} must be inside the DP grid [{lo}, {hi}]",
             self.soc_sc_target
         );
-        anyhow::ensure!(
-            self.rule_soc_sc_low.is_finite()
-                && self.rule_soc_sc_high.is_finite()
-                && 0.0 <= self.rule_soc_sc_low
-                && self.rule_soc_sc_low < self.rule_soc_sc_high
-                && self.rule_soc_sc_high <= 1.0,
-            "rule_soc_sc_low {} / rule_soc_sc_high {} must satisfy 0 <= low < high <= 1",
-            self.rule_soc_sc_low,
-            self.rule_soc_sc_high
-        );
-        anyhow::ensure!(
-            self.min_demand_std_w.is_finite() && self.min_demand_std_w >= 0.0,
-            "min_demand_std_w must be >= 0"
-        );
         Ok(())
     }
 
-    /// The DP settings: SPEC defaults with this config's grid sizes.
-    pub fn dp_config(&self) -> ems_dp::DpConfig {
-        let mut c = ems_dp::DpConfig::default();
-        c.grid.soc_sc_points = self.soc_sc_points;
-        c.grid.control_levels = self.control_levels;
-        c
+    /// The planning pipeline's settings: the paper's defaults with this config's grid,
+    /// mode, horizon, rule-fit threshold and guards.
+    pub fn planner_config(&self) -> PlannerConfig {
+        let mut dp = ems_dp::DpConfig::default();
+        dp.grid.soc_sc_points = self.soc_sc_points;
+        dp.grid.control_levels = self.control_levels;
+        PlannerConfig {
+            dp,
+            mode: self.planning,
+            horizon_s: self.horizon_s,
+            min_demand_std_w: self.min_demand_std_w,
+            guards: SocGuards {
+                soc_sc_low: self.rule_soc_sc_low,
+                soc_sc_high: self.rule_soc_sc_high,
+            },
+            ..PlannerConfig::default()
+        }
     }
 
     /// Number of DP worker threads to start.
@@ -262,7 +246,7 @@ pub struct Args {
     #[arg(long, env = "EMS_REQUEST_TIMEOUT_MS")]
     pub request_timeout_ms: Option<u64>,
     /// shared (fleet value tables) or receding (a DP per request, as in the paper) [default: shared].
-    #[arg(long, env = "EMS_PLANNING", value_enum)]
+    #[arg(long, env = "EMS_PLANNING", value_parser = parse_planning)]
     pub planning: Option<PlanningMode>,
     /// Largest request body, bytes [default: 4194304].
     #[arg(long, env = "EMS_BODY_LIMIT_BYTES")]
@@ -282,9 +266,6 @@ pub struct Args {
     /// Battery-SOC bucket width of the shared cache [default: 0.05].
     #[arg(long, env = "EMS_SOC_BAT_BUCKET")]
     pub soc_bat_bucket: Option<f64>,
-    /// Test hook: sleep this long in every DP solve, ms [default: 0].
-    #[arg(long, env = "EMS_TEST_SOLVE_DELAY_MS", hide = true)]
-    pub test_solve_delay_ms: Option<u64>,
 }
 
 impl Args {
@@ -318,8 +299,7 @@ impl Args {
             horizon_s,
             plf_bucket,
             soh_bucket,
-            soc_bat_bucket,
-            test_solve_delay_ms
+            soc_bat_bucket
         );
         if self.data_dir.is_some() {
             c.data_dir = self.data_dir.clone();
@@ -344,14 +324,14 @@ mod tests {
         let c = Config::default();
         c.validate().unwrap();
         assert_eq!(c.bind.to_string(), "0.0.0.0:8080");
-        assert_eq!(c.dp_config(), ems_dp::DpConfig::default());
+        assert_eq!(c.planner_config().dp, ems_dp::DpConfig::default());
+        assert_eq!(c.planner_config().guards, SocGuards::DEFAULT);
     }
 
     #[test]
     fn flags_override_the_toml_file() {
-        let dir = std::env::temp_dir().join(format!("ems-cloud-config-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("c.toml");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
         std::fs::write(
             &path,
             "cache_mb = 7\nqueue_bound = 3\nplanning = \"receding\"\n",
@@ -367,7 +347,6 @@ mod tests {
             (c.cache_mb, c.queue_bound, c.planning),
             (7, 5, PlanningMode::Receding)
         );
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

@@ -24,5 +24,6 @@ pub mod server;
 
 pub use api::{openapi_json, ApiDoc};
 pub use config::{Args, Config, PlanningMode, PlfKind};
+pub use planner::SolveHook;
 pub use predict::{ConstantPlf, PlfModel, PlfPredictor};
 pub use server::{router, serve, serve_state, shutdown_signal, AppState};

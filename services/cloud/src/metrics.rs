@@ -35,6 +35,8 @@ pub struct Metrics {
     pub cache_neighbour_hits: Counter,
     pub cache_evictions: Counter,
     pub cache_bytes: Gauge,
+    /// Plans waiting for their table's solve (their own or one they joined).
+    pub cache_waiting: Gauge,
     /// Solves holding a queue permit (waiting for a worker or running).
     pub queue_depth: Gauge,
     /// Solves running on a worker now.
@@ -65,6 +67,7 @@ impl Metrics {
             cache_neighbour_hits: Counter::default(),
             cache_evictions: Counter::default(),
             cache_bytes: Gauge::default(),
+            cache_waiting: Gauge::default(),
             queue_depth: Gauge::default(),
             solves_in_flight: Gauge::default(),
             rejected_overload: Counter::default(),
@@ -110,6 +113,11 @@ impl Metrics {
             "table_cache_bytes",
             "Memory held by cached value tables",
             m.cache_bytes.clone(),
+        );
+        registry.register(
+            "table_cache_waiting",
+            "Plans waiting for their table's solve",
+            m.cache_waiting.clone(),
         );
         registry.register(
             "dp_queue_depth",

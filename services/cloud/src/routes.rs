@@ -8,46 +8,17 @@ use std::path::Path;
 use std::sync::{Arc, RwLock};
 
 use anyhow::Context;
+pub use ems_api::valid_route_id;
+pub use ems_plan::Route;
 use hess_model::{DriveCycle, SyntheticCycleParams};
 
 /// Id of the route every service has: `DriveCycle::synthetic(default)`.
 pub const DEFAULT_ROUTE_ID: &str = "synthetic-1";
 
-/// One stored route.
-#[derive(Debug, Clone)]
-pub struct Route {
-    pub id: String,
-    /// 1 for the first upload, +1 per replacement.
-    pub version: u64,
-    pub cycle: DriveCycle,
-}
-
-impl Route {
-    /// The wire summary.
-    pub fn summary(&self) -> ems_api::RouteSummary {
-        ems_api::RouteSummary {
-            id: self.id.clone(),
-            version: self.version,
-            samples: self.cycle.speed_mps().len(),
-            duration_s: self.cycle.duration_s(),
-            distance_m: self.cycle.distance_m(),
-            mean_speed_mps: self.cycle.mean_speed_mps(),
-        }
-    }
-}
-
 /// All routes, shared between requests.
 #[derive(Debug, Default)]
 pub struct RouteStore {
     routes: RwLock<BTreeMap<String, Arc<Route>>>,
-}
-
-/// Whether a route id is acceptable: 1..=64 of `[A-Za-z0-9._-]`.
-pub fn valid_route_id(id: &str) -> bool {
-    (1..=64).contains(&id.len())
-        && id
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
 }
 
 impl RouteStore {
@@ -72,7 +43,7 @@ impl RouteStore {
                     .to_owned();
                 anyhow::ensure!(
                     valid_route_id(&id),
-                    "route file {}: name must be 1-64 of [A-Za-z0-9._-]",
+                    "route file {}: name must be 1-64 of [A-Za-z0-9._-], not starting with `.`",
                     path.display()
                 );
                 let cycle = DriveCycle::load_csv(&path).map_err(|e| anyhow::anyhow!("{e}"))?;

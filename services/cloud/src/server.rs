@@ -11,11 +11,12 @@ use std::time::Instant;
 
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::middleware::{self, Next};
-use axum::response::Response;
+use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::Router;
 use hess_model::BusModel;
 use tokio::net::TcpListener;
+use tower_http::catch_panic::CatchPanicLayer;
 
 use crate::api;
 use crate::config::Config;
@@ -89,6 +90,20 @@ async fn not_found(req: Request) -> ApiError {
     ApiError::not_found(req.uri().path())
 }
 
+/// The last line of defence: a handler that panics answers a JSON 500 instead of dropping the
+/// connection, and the process serves on. (No input is meant to reach a panic; the tests
+/// prove both.)
+fn panic_answer(panic: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    let what = panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".into());
+    tracing::error!(panic = %what, "a request handler panicked");
+    ApiError::internal("the request failed inside the service (a bug; it is logged)")
+        .into_response()
+}
+
 /// The service's router over `state`.
 pub fn router(state: Arc<AppState>) -> Router {
     let limit = state.config.body_limit_bytes;
@@ -103,6 +118,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route_layer(middleware::from_fn_with_state(state.metrics.clone(), track))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(limit))
+        .layer(CatchPanicLayer::custom(panic_answer))
         .with_state(state)
 }
 
@@ -114,7 +130,7 @@ pub async fn serve_state(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let addr = listener.local_addr()?;
-    tracing::info!(%addr, mode = state.config.planning.as_str(), "ems-cloud listening");
+    tracing::info!(%addr, mode = %state.config.planning, "ems-cloud listening");
     axum::serve(listener, router(state))
         .with_graceful_shutdown(shutdown)
         .await?;

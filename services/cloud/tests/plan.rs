@@ -4,7 +4,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::{plan_request, small_config, TestServer};
+use common::{plan_request, small_config, wait_until, SolveGate, TestServer};
 use ems_cloud::{Config, PlanningMode};
 use serde_json::{json, Value};
 
@@ -94,17 +94,25 @@ async fn observed_plf_replaces_the_prediction() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_buses_in_the_same_condition_cause_one_solve() {
-    let srv = TestServer::start(Config {
-        test_solve_delay_ms: 300,
-        ..small_config()
-    })
-    .await;
-    // Concurrent: the second waits on the first one's solve.
+    let srv = std::sync::Arc::new(TestServer::start(small_config()).await);
+    let gate = SolveGate::install_closed(&srv);
+    // The first bus starts the solve, which the gate holds; the second asks meanwhile (the
+    // route has no table yet, so no neighbour answers) and must join that one solve.
     let (ra, rb) = (
         plan_request("bus-a", 10.0, 0.80),
         plan_request("bus-b", 250.0, 0.72),
     );
-    let (a, b) = tokio::join!(srv.post("/v1/plan", &ra), srv.post("/v1/plan", &rb));
+    let s2 = srv.clone();
+    let a = tokio::spawn(async move { s2.post("/v1/plan", &ra).await });
+    wait_for_queue_depth(&srv, 1).await;
+    let s3 = srv.clone();
+    let b = tokio::spawn(async move { s3.post("/v1/plan", &rb).await });
+    wait_until("both requests waiting for the one solve", || {
+        srv.state.metrics.cache_waiting.get() >= 2
+    })
+    .await;
+    gate.open();
+    let (a, b) = (a.await.unwrap(), b.await.unwrap());
     assert_eq!((a.0, b.0), (200, 200), "{} / {}", a.2, b.2);
     // Later: an immediate hit. SOH 0.902 falls in the same 0.01 bucket.
     let mut req = plan_request("bus-c", 500.0, 0.9);
@@ -127,10 +135,10 @@ async fn two_buses_in_the_same_condition_cause_one_solve() {
     let mut req = plan_request("bus-d", 0.0, 0.8);
     req["soh"] = json!(0.5);
     assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
-    let t0 = std::time::Instant::now();
-    while srv.state.metrics.dp_solves.get() < 2 && t0.elapsed() < Duration::from_secs(30) {
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    wait_until("the background solve", || {
+        srv.state.metrics.dp_solves.get() >= 2
+    })
+    .await;
     assert_eq!(srv.state.metrics.dp_solves.get(), 2);
     // So does another charge-sustaining target; the same target again does not.
     let mut req = plan_request("bus-e", 0.0, 0.7);
@@ -146,26 +154,22 @@ async fn two_buses_in_the_same_condition_cause_one_solve() {
     req["soc_sc_target"] = json!(0.702);
     assert_eq!(srv.post("/v1/plan", &req).await.0, 200);
     assert_eq!(srv.state.metrics.dp_solves.get(), 3);
-    srv.stop().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_new_neighbouring_condition_is_answered_at_once_and_solved_behind() {
-    let srv = TestServer::start(Config {
-        test_solve_delay_ms: 1000,
-        ..small_config()
-    })
-    .await;
+    let srv = TestServer::start(small_config()).await;
+    let gate = SolveGate::install_closed(&srv);
+    gate.open();
     let (status, _, a) = srv.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await;
     assert_eq!(status, 200, "{a}");
     assert_eq!(srv.state.metrics.dp_solves.get(), 1);
-    // SOH 0.91: the next bucket. Answered from the 0.90 table without waiting
-    // for the 1 s solve, which runs in the background.
+    // SOH 0.91: the next bucket. Its solve is held at the gate, so an answer can only come
+    // from the 0.90 table: the bus does not wait for its own.
+    gate.close();
     let mut req = plan_request("bus-b", 100.0, 0.75);
     req["soh"] = json!(0.91);
-    let t0 = std::time::Instant::now();
     let (status, _, b) = srv.post("/v1/plan", &req).await;
-    let waited = t0.elapsed();
     assert_eq!(status, 200, "{b}");
     assert_valid_plan(&b, 1200);
     assert_eq!(b["solver"]["table_reused"], true);
@@ -173,35 +177,30 @@ async fn a_new_neighbouring_condition_is_answered_at_once_and_solved_behind() {
         (b["solver"]["soh_planned"].as_f64().unwrap() - 0.9).abs() < 1e-9,
         "{b}"
     );
-    assert!(
-        waited < Duration::from_millis(1000),
-        "waited {waited:?} for a neighbour's table"
-    );
     assert_eq!(srv.state.metrics.cache_neighbour_hits.get(), 1);
-    // The exact table arrives behind it, and the next bus with SOH 0.91 uses it.
-    let t0 = std::time::Instant::now();
-    while srv.state.metrics.dp_solves.get() < 2 && t0.elapsed() < Duration::from_secs(30) {
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
     assert_eq!(
         srv.state.metrics.dp_solves.get(),
-        2,
-        "the background solve never ran"
+        1,
+        "the new solve is held"
     );
-    let t0 = std::time::Instant::now();
-    loop {
-        req["bus_id"] = json!("bus-c");
+    // Released, the exact table arrives behind it, and the next bus with SOH 0.91 uses it.
+    gate.open();
+    wait_until("the background solve", || {
+        srv.state.metrics.dp_solves.get() >= 2
+    })
+    .await;
+    req["bus_id"] = json!("bus-c");
+    let mut exact = false;
+    for _ in 0..3000 {
         let (status, _, c) = srv.post("/v1/plan", &req).await;
         assert_eq!(status, 200, "{c}");
         if (c["solver"]["soh_planned"].as_f64().unwrap() - 0.91).abs() < 1e-9 {
+            exact = true;
             break;
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "the exact table never replaced the neighbour"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
+    assert!(exact, "the exact table never replaced the neighbour");
     srv.stop().await.unwrap();
 }
 
@@ -232,13 +231,10 @@ async fn receding_mode_answers_the_same_shape() {
 }
 
 async fn wait_for_queue_depth(srv: &TestServer, depth: i64) {
-    for _ in 0..500 {
-        if srv.state.metrics.queue_depth.get() >= depth {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    panic!("the queue never reached depth {depth}");
+    wait_until(&format!("queue depth {depth}"), || {
+        srv.state.metrics.queue_depth.get() >= depth
+    })
+    .await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -246,28 +242,26 @@ async fn a_full_queue_answers_503_with_retry_after_at_once() {
     let srv = std::sync::Arc::new(
         TestServer::start(Config {
             queue_bound: 1,
-            test_solve_delay_ms: 1500,
             ..small_config()
         })
         .await,
     );
+    let gate = SolveGate::install_closed(&srv);
     let s2 = srv.clone();
     let held =
         tokio::spawn(async move { s2.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await });
     wait_for_queue_depth(&srv, 1).await;
-    // Another condition needs another solve: refused immediately.
+    // Another condition needs another solve: refused while the held one is still at the gate
+    // (a refusal that waited for the queue could not answer before the gate opens).
     let mut req = plan_request("bus-b", 0.0, 0.8);
     req["soh"] = json!(0.4);
-    let t0 = std::time::Instant::now();
     let (status, headers, v) = srv.post("/v1/plan", &req).await;
-    assert!(
-        t0.elapsed() < Duration::from_millis(1000),
-        "the refusal must not wait for the queue"
-    );
     assert_eq!(status, 503, "{v}");
     assert_eq!(v["error"]["code"], "overloaded");
     assert_eq!(headers.get("retry-after").unwrap(), "1");
+    assert_eq!(srv.state.metrics.dp_solves.get(), 0, "still held");
     // The held one completes normally.
+    gate.open();
     let (status, _, _) = held.await.unwrap();
     assert_eq!(status, 200);
     assert!(srv
@@ -280,24 +274,19 @@ async fn a_full_queue_answers_503_with_retry_after_at_once() {
 async fn a_passed_deadline_answers_504_json() {
     let srv = TestServer::start(Config {
         request_timeout_ms: 100,
-        test_solve_delay_ms: 600,
         ..small_config()
     })
     .await;
+    let gate = SolveGate::install_closed(&srv);
     let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await;
     assert_eq!(status, 504, "{v}");
     assert_eq!(v["error"]["code"], "deadline_exceeded");
-    // The solve was not wasted: it finishes and fills the cache for the next bus.
-    // Wait for it by watching the cache, bounded (no fixed sleep to race).
-    let t0 = std::time::Instant::now();
-    // The table is in its cell before the cache's byte count is updated.
-    while srv.state.metrics.cache_bytes.get() == 0 && t0.elapsed() < Duration::from_secs(30) {
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(
-        srv.state.metrics.cache_bytes.get() > 0,
-        "the abandoned solve never filled the cache"
-    );
+    // The solve was not wasted: released, it finishes and fills the cache for the next bus.
+    gate.open();
+    wait_until("the abandoned solve filling the cache", || {
+        srv.state.metrics.cache_bytes.get() > 0
+    })
+    .await;
     let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-b", 0.0, 0.8)).await;
     assert_eq!(status, 200, "{v}");
     assert_eq!(v["solver"]["table_reused"], true);
@@ -306,11 +295,8 @@ async fn a_passed_deadline_answers_504_json() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn graceful_shutdown_finishes_the_plan_in_flight() {
-    let mut srv = TestServer::start(Config {
-        test_solve_delay_ms: 800,
-        ..small_config()
-    })
-    .await;
+    let mut srv = TestServer::start(small_config()).await;
+    let gate = SolveGate::install_closed(&srv);
     let client = srv.client.clone();
     let url = srv.url("/v1/plan");
     let in_flight = tokio::spawn(async move {
@@ -324,17 +310,44 @@ async fn graceful_shutdown_finishes_the_plan_in_flight() {
     });
     wait_for_queue_depth(&srv, 1).await;
     srv.trigger_shutdown();
+    gate.open();
     let (status, v) = in_flight.await.unwrap();
     assert_eq!(status, 200, "{v}");
     assert_valid_plan(&v, 1200);
     let handle = srv.handle.take().unwrap();
-    tokio::time::timeout(Duration::from_secs(5), handle)
+    tokio::time::timeout(Duration::from_secs(30), handle)
         .await
         .expect("server stops")
         .unwrap()
         .unwrap();
     // No longer accepting.
     assert!(reqwest::get(srv.url("/healthz")).await.is_err());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panicking_handler_answers_a_json_500_and_the_service_serves_on() {
+    let srv = TestServer::start_with(small_config(), false).await;
+    srv.state.set_predictor(std::sync::Arc::new(PanickingPlf));
+    let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-1", 0.0, 0.8)).await;
+    assert_eq!(status, 500, "{v}");
+    assert_eq!(v["error"]["code"], "internal");
+    assert_eq!(srv.get("/healthz").await.0, 200, "still serving");
+    srv.stop().await.unwrap();
+}
+
+/// A PLF model with a bug: it panics.
+struct PanickingPlf;
+
+impl ems_cloud::PlfPredictor for PanickingPlf {
+    fn name(&self) -> &str {
+        "panics"
+    }
+    fn version(&self) -> u64 {
+        1
+    }
+    fn predict(&self, _route_id: &str, _at: chrono::NaiveDateTime) -> anyhow::Result<f64> {
+        panic!("a bug in the model")
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -46,8 +46,8 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
             seed: 100 + i as u64,
             actual_plf: 0.3 + 0.2 * i as f64,
             start: PlantState {
-                soc_bat: 0.6,
                 soc_sc: 0.70 + 0.05 * i as f64,
+                ..PlantState::TRIP_START
             },
             plan_grace_s: 0.9,
             ..BusConfig::default()
@@ -71,32 +71,34 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
         let r = task.await.unwrap().unwrap();
         let (stop, restart) = (stopped_at[i], restarted_at[i]);
         assert!(
-            r.soc_sc_min >= 0.50 - 1e-9 && r.soc_sc_max <= 1.00,
+            r.cost.soc_sc_min >= 0.50 - 1e-9 && r.cost.soc_sc_max <= 1.00,
             "bus {i} left the SC window: {r:#?}"
         );
         assert_eq!(r.to_s, route.steps() as f64, "bus {i} finished its trip");
         // No plan while the cloud was away (a few seconds for answers in flight at the stop).
         assert!(
-            !r.plans_installed_at_s
+            !r.log
+                .plans_installed_at_s
                 .iter()
                 .any(|&t| t > stop + MARGIN_S && t < restart),
             "bus {i} got a plan from a stopped cloud: stop {stop}, restart {restart}, {:?}",
-            r.plans_installed_at_s
+            r.log.plans_installed_at_s
         );
         // The last plan expired during the outage: the pure rule ran from then until the restart.
         let in_fallback_at_restart = r
+            .log
             .fallback_spans_s
             .iter()
             .any(|s| s[0] <= restart && s[1] >= restart);
         assert!(
             in_fallback_at_restart,
             "bus {i} not in fallback at the restart ({restart}): {:?}",
-            r.fallback_spans_s
+            r.log.fallback_spans_s
         );
         assert!(
-            r.fallback_s >= restart - stop - POLL_S - MARGIN_S,
+            r.log.fallback_s >= restart - stop - POLL_S - MARGIN_S,
             "bus {i}: {} s of fallback only",
-            r.fallback_s
+            r.log.fallback_s
         );
         assert!(
             r.errors.connect + r.errors.timeout > 0 && r.plans_failed > 0,
@@ -104,6 +106,7 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
         );
         // Back on plans within one poll period of the restart.
         let back = r
+            .log
             .plans_installed_at_s
             .iter()
             .copied()
@@ -115,7 +118,8 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
             "bus {i}: first plan at {back}, restart at {restart}"
         );
         assert!(
-            r.fallback_spans_s
+            r.log
+                .fallback_spans_s
                 .iter()
                 .any(|s| s[1] <= back + 1.0 && s[1] >= restart),
             "fallback ends with the plan"

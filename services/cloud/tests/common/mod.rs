@@ -137,3 +137,56 @@ pub fn test_client() -> reqwest::Client {
     let _ = rustls::crypto::ring::default_provider().install_default();
     reqwest::Client::new()
 }
+
+/// A gate the DP workers wait at before every solve (installed as the planner's solve hook):
+/// a test holds solves there and releases them when it has checked what happens meanwhile —
+/// logical ordering instead of sleeps and timing margins.
+pub struct SolveGate {
+    open: std::sync::Mutex<bool>,
+    changed: std::sync::Condvar,
+}
+
+impl SolveGate {
+    /// A closed gate, installed on `srv`'s planner.
+    pub fn install_closed(srv: &TestServer) -> Arc<Self> {
+        let gate = Arc::new(Self {
+            open: std::sync::Mutex::new(false),
+            changed: std::sync::Condvar::new(),
+        });
+        let g = gate.clone();
+        srv.state
+            .planner
+            .set_solve_hook(Some(Arc::new(move || g.pass())));
+        gate
+    }
+
+    fn pass(&self) {
+        let mut open = self.open.lock().unwrap();
+        while !*open {
+            open = self.changed.wait(open).unwrap();
+        }
+    }
+
+    /// Lets every held and later solve through.
+    pub fn open(&self) {
+        *self.open.lock().unwrap() = true;
+        self.changed.notify_all();
+    }
+
+    /// Holds the solves that start from now on.
+    pub fn close(&self) {
+        *self.open.lock().unwrap() = false;
+    }
+}
+
+/// Polls `cond` every 10 ms for up to 30 s (a generous bound for a loaded machine); panics
+/// with `what` if it never holds.
+pub async fn wait_until(what: &str, mut cond: impl FnMut() -> bool) {
+    for _ in 0..3000 {
+        if cond() {
+            return;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    panic!("{what} never happened");
+}

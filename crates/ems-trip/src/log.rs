@@ -1,0 +1,145 @@
+//! What happened to plans and fallbacks during a trip: the bookkeeping of the loop.
+
+use std::collections::BTreeMap;
+
+use ems_api::PlanResponse;
+use ems_onboard::{Mode, OnboardController, Rule, Split};
+use serde::{Deserialize, Serialize};
+
+/// Plans the vehicle refused, counted by reason (a stable snake_case code).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct RejectedPlans(pub BTreeMap<String, u64>);
+
+impl RejectedPlans {
+    /// All rejections.
+    pub fn total(&self) -> u64 {
+        self.0.values().sum()
+    }
+
+    /// Counts one rejection; true if it is the first of its reason.
+    pub fn count(&mut self, reason: &str) -> bool {
+        let n = self.0.entry(reason.to_owned()).or_insert(0);
+        *n += 1;
+        *n == 1
+    }
+
+    /// Adds another tally to this one.
+    pub fn merge(&mut self, other: &RejectedPlans) {
+        for (reason, n) in &other.0 {
+            *self.0.entry(reason.clone()).or_insert(0) += n;
+        }
+    }
+}
+
+/// The trip's record of plans and fallbacks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TripLog {
+    /// Plans installed.
+    pub plans_installed: u64,
+    /// Trip positions at which a plan was installed, s.
+    pub plans_installed_at_s: Vec<f64>,
+    /// Plans refused by the vehicle's check, by reason.
+    pub rejected_plans: RejectedPlans,
+    /// PLF the last installed plan was predicted for.
+    pub predicted_plf: Option<f64>,
+    /// Simulated seconds run on the pure rule (no valid plan).
+    pub fallback_s: f64,
+    /// Simulated seconds run battery-only after a measurement fault.
+    pub battery_only_s: f64,
+    /// Fallback spans `[start, end)`, s.
+    pub fallback_spans_s: Vec<[f64; 2]>,
+    /// The rule in force at the end of the trip.
+    pub final_rule: Rule,
+    #[serde(skip)]
+    bus_id: String,
+    #[serde(skip)]
+    in_fallback: bool,
+    #[serde(skip)]
+    in_battery_only: bool,
+}
+
+impl TripLog {
+    pub(crate) fn new(bus_id: &str) -> Self {
+        Self {
+            plans_installed: 0,
+            plans_installed_at_s: Vec::new(),
+            rejected_plans: RejectedPlans::default(),
+            predicted_plf: None,
+            fallback_s: 0.0,
+            battery_only_s: 0.0,
+            fallback_spans_s: Vec::new(),
+            final_rule: Rule::DEFAULT,
+            bus_id: bus_id.to_owned(),
+            in_fallback: false,
+            in_battery_only: false,
+        }
+    }
+
+    /// Checks a plan and installs it, or counts and logs (once per reason) why not.
+    pub(crate) fn offer(&mut self, ctrl: &mut OnboardController, plan: &PlanResponse, t_s: f64) {
+        let bus = self.bus_id.as_str();
+        match ctrl.install_reference(plan.to_reference()) {
+            Ok(()) => {
+                self.plans_installed += 1;
+                self.plans_installed_at_s.push(t_s);
+                self.predicted_plf = Some(plan.predicted_plf);
+            }
+            Err(e) => {
+                if self.rejected_plans.count(e.reason()) {
+                    tracing::warn!(bus, t_s, plan = %plan.plan_id, reason = e.reason(), error = %e,
+                        "plan rejected by the onboard check (further rejections for this reason are only counted)");
+                }
+            }
+        }
+    }
+
+    /// Counts the mode of one step and logs the transitions.
+    pub(crate) fn account(&mut self, split: &Split, ctrl: &OnboardController, t_s: f64, dt_s: f64) {
+        let bus = self.bus_id.as_str();
+        match split.mode {
+            Mode::FollowReference => {
+                if self.in_fallback {
+                    self.in_fallback = false;
+                    tracing::info!(bus, t_s, "plan valid again: following the cloud reference");
+                }
+            }
+            Mode::PureRule(reason) => {
+                self.fallback_s += dt_s;
+                if self.in_fallback {
+                    if let Some(span) = self.fallback_spans_s.last_mut() {
+                        span[1] = t_s + dt_s;
+                    }
+                } else {
+                    self.in_fallback = true;
+                    self.fallback_spans_s.push([t_s, t_s + dt_s]);
+                    let rule = ctrl.last_rule();
+                    let origin = if ctrl.has_received_rule() {
+                        "the last rule received"
+                    } else {
+                        "the built-in rule"
+                    };
+                    tracing::warn!(
+                        bus,
+                        t_s,
+                        ?reason,
+                        slope = rule.slope,
+                        intercept_w = rule.intercept_w,
+                        "no valid plan: running the pure rule with {origin}"
+                    );
+                }
+            }
+            Mode::BatteryOnly(fault) => {
+                self.battery_only_s += dt_s;
+                if !self.in_battery_only {
+                    tracing::error!(bus, t_s, ?fault, "measurement fault: battery only");
+                }
+            }
+        }
+        self.in_battery_only = matches!(split.mode, Mode::BatteryOnly(_));
+    }
+
+    pub(crate) fn close(&mut self, ctrl: &OnboardController) {
+        self.final_rule = ctrl.last_rule();
+    }
+}
