@@ -130,14 +130,17 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let (peak, offpeak) = (at(args.peak_hour)?, at(args.offpeak_hour)?);
 
     // 3. The cloud service on a loopback port, and the fleet over HTTP.
-    let routes_dir = std::env::temp_dir().join(format!("ems-demo-routes-{}", std::process::id()));
+    // Removed when the demo ends, whatever the outcome.
+    let routes_dir = tempfile::Builder::new()
+        .prefix("ems-demo-routes-")
+        .tempdir()
+        .context("creating a temporary routes directory")?;
     let route_id = if let Some(p) = &cycle_path {
-        std::fs::create_dir_all(&routes_dir)?;
         let name = p
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "route".into());
-        std::fs::copy(p, routes_dir.join(format!("{name}.csv")))
+        std::fs::copy(p, routes_dir.path().join(format!("{name}.csv")))
             .with_context(|| format!("copying {}", p.display()))?;
         name
     } else {
@@ -151,7 +154,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
             bind: "127.0.0.1:0".parse()?,
             data_dir: args.data_dir.clone(),
             line: args.line,
-            routes_dir: cycle_path.as_ref().map(|_| routes_dir.clone()),
+            routes_dir: cycle_path.as_ref().map(|_| routes_dir.path().to_path_buf()),
             ..ems_cloud::Config::default()
         };
         let state = ems_cloud::AppState::new(config)?;
@@ -197,7 +200,6 @@ pub fn run(args: DemoArgs) -> Result<()> {
         server.await.context("cloud task")??;
         report
     });
-    std::fs::remove_dir_all(&routes_dir).ok();
     let fleet = fleet?;
     say("fleet done; running the strategy comparison");
 

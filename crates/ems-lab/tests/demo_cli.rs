@@ -4,7 +4,7 @@ use std::process::Command;
 
 #[test]
 fn demo_runs_end_to_end_and_writes_plots() {
-    let out_dir = std::env::temp_dir().join(format!("ems-demo-test-{}", std::process::id()));
+    let out_dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_ems-lab"))
         .args([
             "demo",
@@ -15,7 +15,7 @@ fn demo_runs_end_to_end_and_writes_plots() {
             "500",
             "--out",
         ])
-        .arg(&out_dir)
+        .arg(out_dir.path())
         .output()
         .unwrap();
     assert!(
@@ -55,7 +55,6 @@ fn demo_runs_end_to_end_and_writes_plots() {
             "{p} is not an SVG"
         );
     }
-    std::fs::remove_dir_all(&out_dir).ok();
 }
 
 #[test]

@@ -6,11 +6,11 @@ fn ems_lab() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ems-lab"))
 }
 
-/// A short synthetic-like cycle written to a temp file (keeps the test fast).
-fn short_cycle() -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("ems-lab-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("short.csv");
+/// A short synthetic-like cycle written to a temp file (keeps the test fast); the file goes
+/// when the returned guard is dropped.
+fn short_cycle() -> tempfile::TempPath {
+    let file = tempfile::Builder::new().suffix(".csv").tempfile().unwrap();
+    let path = file.into_temp_path();
     let mut s = String::from("time_s,speed_mps\n");
     for t in 0..=240 {
         // two stop-and-go legs: accelerate, cruise, brake, stand
@@ -30,6 +30,7 @@ fn short_cycle() -> std::path::PathBuf {
 
 #[test]
 fn reproduce_json_has_the_documented_shape() {
+    let cycle = short_cycle();
     let out = ems_lab()
         .args([
             "reproduce",
@@ -40,7 +41,7 @@ fn reproduce_json_has_the_documented_shape() {
             "0.8",
             "--cycle",
         ])
-        .arg(short_cycle())
+        .arg(&cycle)
         .output()
         .unwrap();
     assert!(
@@ -100,11 +101,11 @@ fn bad_input_gives_a_one_line_error_and_non_zero_exit() {
 }
 
 #[test]
+#[ignore = "needs EMS_DATA_DIR"]
 fn reproduce_takes_plf_from_the_data_directory() {
-    let Ok(dir) = std::env::var("EMS_DATA_DIR") else {
-        eprintln!("skipped: EMS_DATA_DIR not set");
-        return;
-    };
+    let dir = std::env::var("EMS_DATA_DIR")
+        .expect("this test reads the real data: set EMS_DATA_DIR (e.g. ../shared/data)");
+    let cycle = short_cycle();
     let out = ems_lab()
         .args([
             "reproduce",
@@ -117,7 +118,7 @@ fn reproduce_takes_plf_from_the_data_directory() {
             "8,12",
             "--cycle",
         ])
-        .arg(short_cycle())
+        .arg(&cycle)
         .output()
         .unwrap();
     assert!(

@@ -16,7 +16,7 @@ use ems_api::{
 };
 use hess_model::{CycleError, DriveCycle};
 
-use crate::error::{ApiError, ApiJson};
+use crate::error::{parse_json, ApiError, ApiJson};
 use crate::planner::PlanJob;
 use crate::routes::valid_route_id;
 use crate::server::AppState;
@@ -279,19 +279,7 @@ pub async fn put_route(
             .map_err(|_| ApiError::invalid("body", "CSV body is not UTF-8"))?;
         DriveCycle::parse_csv(id.clone(), text).map_err(cycle_error)?
     } else if content_type.starts_with("application/json") {
-        let upload: RouteUpload = serde_json::from_slice(&body).map_err(|e| {
-            let status = if e.is_syntax() || e.is_eof() {
-                StatusCode::BAD_REQUEST
-            } else {
-                StatusCode::UNPROCESSABLE_ENTITY
-            };
-            let code = if status == StatusCode::BAD_REQUEST {
-                "malformed_json"
-            } else {
-                "invalid_json_data"
-            };
-            ApiError::bad_body(status, code, e.to_string(), None)
-        })?;
+        let upload: RouteUpload = parse_json(&body)?;
         if upload.speed_mps.len() > s.config.max_route_samples {
             return Err(ApiError::invalid(
                 "speed_mps",

@@ -2,7 +2,7 @@
 //! [`ApiJson`] whose rejections become `{"error": {"code", "message", "field"}}`
 //! answers instead of axum's plain-text ones.
 
-use axum::extract::rejection::JsonRejection;
+use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -132,40 +132,47 @@ impl ApiError {
         }
     }
 
-    /// Maps axum's JSON rejection: syntax errors 400, type/missing-field errors 422
-    /// (naming the field serde blamed), wrong content type 415, too large 413.
-    pub fn from_json_rejection(rejection: JsonRejection) -> Self {
-        let status = rejection.status();
-        let text = rejection.body_text();
-        let (code, field) = match &rejection {
-            JsonRejection::JsonDataError(_) => ("invalid_json_data", blamed_field(&text)),
-            JsonRejection::JsonSyntaxError(_) => ("malformed_json", None),
-            JsonRejection::MissingJsonContentType(_) => ("unsupported_media_type", None),
-            _ if status == StatusCode::PAYLOAD_TOO_LARGE => ("body_too_large", None),
-            _ => ("bad_body", None),
+    /// A JSON body that does not deserialise: syntax errors 400, type and missing-field
+    /// errors 422 naming the field (its path, e.g. `times[1]`, from `serde_path_to_error`).
+    pub fn from_json_error(e: serde_path_to_error::Error<serde_json::Error>) -> Self {
+        let inner = e.inner();
+        if inner.is_syntax() || inner.is_eof() {
+            return Self::bad_body(
+                StatusCode::BAD_REQUEST,
+                "malformed_json",
+                inner.to_string(),
+                None,
+            );
+        }
+        let path = e.path().to_string();
+        let field = if path.is_empty() || path == "." {
+            // A missing or unknown field is reported on the object that lacks (or has) it;
+            // serde names the field in its message (`Error::missing_field`/`unknown_field`).
+            named_field(&inner.to_string())
+        } else {
+            Some(path)
         };
-        Self::bad_body(status, code, text, field)
+        let message = match &field {
+            Some(f) => format!("{f}: {inner}"),
+            None => inner.to_string(),
+        };
+        Self::bad_body(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_json_data",
+            message,
+            field,
+        )
     }
 }
 
-/// The field a serde message names: `missing field `x``, `unknown field `x``,
-/// or the `path: ...` prefix axum adds (serde_path_to_error).
-fn blamed_field(text: &str) -> Option<String> {
-    for marker in ["missing field `", "unknown field `"] {
-        if let Some(i) = text.find(marker) {
-            let rest = &text[i + marker.len()..];
-            if let Some(j) = rest.find('`') {
-                return Some(rest[..j].to_owned());
-            }
-        }
-    }
-    let rest = text.split_once("target type: ").map_or(text, |(_, r)| r);
-    let (path, _) = rest.split_once(": ")?;
-    let ok = !path.is_empty()
-        && path
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || "_.[]".contains(c));
-    ok.then(|| path.to_owned())
+/// The field of serde's `missing field `x`` / `unknown field `x`` messages.
+fn named_field(text: &str) -> Option<String> {
+    ["missing field `", "unknown field `"]
+        .iter()
+        .find_map(|marker| {
+            let rest = &text[text.find(marker)? + marker.len()..];
+            Some(rest[..rest.find('`')?].to_owned())
+        })
 }
 
 impl IntoResponse for ApiError {
@@ -186,23 +193,63 @@ impl IntoResponse for ApiError {
     }
 }
 
-/// `axum::Json` with [`ApiError`] rejections.
+/// A JSON request body with [`ApiError`] rejections: 415 unless the content type is JSON,
+/// 413 beyond the body limit, 400 for malformed JSON, 422 naming the field for the rest.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ApiJson<T>(pub T);
 
 impl<S, T> FromRequest<S> for ApiJson<T>
 where
-    axum::Json<T>: FromRequest<S, Rejection = JsonRejection>,
+    T: serde::de::DeserializeOwned,
     S: Send + Sync,
 {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        match axum::Json::<T>::from_request(req, state).await {
-            Ok(axum::Json(v)) => Ok(ApiJson(v)),
-            Err(rejection) => Err(ApiError::from_json_rejection(rejection)),
+        let json = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<mime::Mime>().ok())
+            .is_some_and(|m| {
+                m.type_() == "application"
+                    && (m.subtype() == "json" || m.suffix().is_some_and(|s| s == "json"))
+            });
+        if !json {
+            return Err(ApiError::bad_body(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type",
+                "expected `Content-Type: application/json`",
+                None,
+            ));
         }
+        let body = Bytes::from_request(req, state).await.map_err(|r| {
+            let status = r.status();
+            let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
+                "body_too_large"
+            } else {
+                "bad_body"
+            };
+            ApiError::bad_body(status, code, r.body_text(), None)
+        })?;
+        parse_json(&body).map(ApiJson)
     }
+}
+
+/// Deserialises a whole JSON body (nothing may follow the value), with [`ApiError`]s that
+/// name the field.
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(body);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(ApiError::from_json_error)?;
+    de.end().map_err(|e| {
+        ApiError::bad_body(
+            StatusCode::BAD_REQUEST,
+            "malformed_json",
+            e.to_string(),
+            None,
+        )
+    })?;
+    Ok(value)
 }
 
 impl<T: serde::Serialize> IntoResponse for ApiJson<T> {
@@ -213,18 +260,44 @@ impl<T: serde::Serialize> IntoResponse for ApiJson<T> {
 
 #[cfg(test)]
 mod tests {
-    use super::blamed_field;
+    use super::*;
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Probe {
+        soc_sc: f64,
+        times: Vec<String>,
+    }
+
+    fn reject(text: &str) -> ApiError {
+        let mut de = serde_json::Deserializer::from_str(text);
+        let e = serde_path_to_error::deserialize::<_, Probe>(&mut de).unwrap_err();
+        ApiError::from_json_error(e)
+    }
 
     #[test]
-    fn the_blamed_field_is_found_in_serde_messages() {
+    fn the_blamed_field_is_the_path_serde_reached() {
+        let e = reject(r#"{"soc_sc": 0.8, "times": ["a", 7]}"#);
         assert_eq!(
-            blamed_field("missing field `soc_sc` at line 1 column 9").as_deref(),
+            (e.status, e.field.as_deref()),
+            (StatusCode::UNPROCESSABLE_ENTITY, Some("times[1]"))
+        );
+        assert_eq!(
+            reject(r#"{"soc_sc": "x", "times": []}"#).field.as_deref(),
             Some("soc_sc")
         );
+        assert_eq!(reject(r#"{"times": []}"#).field.as_deref(), Some("soc_sc"));
         assert_eq!(
-            blamed_field("Failed to deserialize the JSON body into the target type: soh: invalid type: string").as_deref(),
-            Some("soh")
+            reject(r#"{"soc_sc": 1, "times": [], "socsc": 1}"#)
+                .field
+                .as_deref(),
+            Some("socsc")
         );
-        assert_eq!(blamed_field("expected value at line 1 column 1"), None);
+        let e = reject(r#"{"soc_sc": "#);
+        assert_eq!(
+            (e.status, e.code),
+            (StatusCode::BAD_REQUEST, "malformed_json")
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! The service on the real shared data, found through `EMS_DATA_DIR` (CI sets it
-//! to ../shared/data): a PLF model trained on line 6's boardings, and a plan on
-//! the China city-bus cycle uploaded as CSV. Without the variable it says so and passes.
+//! to ../shared/data and runs these ignored tests with `--include-ignored`): a PLF model
+//! trained on line 6's boardings, and a plan on the China city-bus cycle uploaded as CSV.
+//! Run without the variable, the test fails.
 
 mod common;
 
@@ -9,19 +10,17 @@ use std::path::PathBuf;
 use common::{plan_request, small_config, TestServer};
 use serde_json::{json, Value};
 
-fn data_dir() -> Option<PathBuf> {
+fn data_dir() -> PathBuf {
     match std::env::var_os("EMS_DATA_DIR") {
-        Some(d) if !d.is_empty() => Some(PathBuf::from(d)),
-        _ => {
-            eprintln!("skipped: EMS_DATA_DIR not set");
-            None
-        }
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => panic!("this test reads the real data: set EMS_DATA_DIR (e.g. ../shared/data)"),
     }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs EMS_DATA_DIR"]
 async fn a_plan_on_the_china_bus_cycle_with_a_model_of_line_6() {
-    let Some(dir) = data_dir() else { return };
+    let dir = data_dir();
     let config = ems_cloud::Config {
         data_dir: Some(dir.clone()),
         line: 6,
