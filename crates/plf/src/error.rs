@@ -17,7 +17,7 @@ pub enum ParseReason {
     /// A required column is absent from the header.
     #[error("missing column `{0}` in the header")]
     MissingColumn(String),
-    /// The line has the wrong number of comma-separated fields.
+    /// The line has the wrong number of fields (commas inside quotes do not separate).
     #[error("expected {expected} comma-separated fields, found {found}")]
     FieldCount { expected: usize, found: usize },
     /// A field could not be parsed.
@@ -36,6 +36,9 @@ pub enum ParseReason {
     /// Fields that contradict each other (e.g. a weekday that is not the date's weekday).
     #[error("inconsistent fields: {0}")]
     Inconsistent(String),
+    /// The CSV reader could not read the line as a record (what it reported).
+    #[error("malformed CSV record: {0}")]
+    Malformed(String),
 }
 
 /// Errors while reading or assembling passenger, weather and calendar data.

@@ -316,3 +316,52 @@ fn a_missing_data_directory_is_an_io_error_naming_the_file() {
     let msg = e.to_string();
     assert!(msg.contains("passenger_line11_hourly.csv"), "{msg}");
 }
+
+#[test]
+fn quoted_fields_may_hold_commas() {
+    // CSV quoting: the commas inside quotes are part of the field, in any column.
+    let weather = format!(
+        "{WEATHER_HEADER}\n2014-08-01,\"小雨,阵雨\",x,\"light rain\",sunny,30,22,\"东北风,3-4级\",w,3,4\n"
+    );
+    let w = WeatherTable::from_csv_str(&weather, "w.csv").unwrap();
+    let day = w.get(d(2014, 8, 1)).unwrap();
+    assert_eq!(day.weather_day, WeatherCondition::LightRain);
+    assert_eq!(day.wind_force_night, 4);
+
+    let cal = format!("{CAL_HEADER}\n2014-10-01,Wed,3,holiday,0,\"National Day, golden week\"\n");
+    let c = Calendar::from_csv_str(&cal, "c.csv").unwrap();
+    assert_eq!(c.get(d(2014, 10, 1)), Some(DayType::Holiday));
+
+    let b = Boardings::from_csv_str("date,hour,passengers\n\"2014-08-01\",\"7\",4108\n", "p.csv")
+        .unwrap();
+    assert_eq!(b.get(d(2014, 8, 1), 7), Some(4108));
+
+    // A comma outside quotes still separates: one field too many is an error naming the line.
+    let unquoted =
+        format!("{WEATHER_HEADER}\n2014-08-01,小雨,阵雨,x,light rain,sunny,30,22,w,w,3,4\n");
+    let (line, reason, _) = parse_err(WeatherTable::from_csv_str(&unquoted, "w.csv"));
+    assert_eq!(line, 2);
+    assert_eq!(
+        reason,
+        ParseReason::FieldCount {
+            expected: 11,
+            found: 12
+        }
+    );
+}
+
+#[test]
+fn a_byte_order_mark_and_blank_lines_are_ignored() {
+    let b = Boardings::from_str_auto(
+        "\u{feff}date,hour,passengers\r\n\r\n2014-08-01,6,1639\r\n   \r\n2014-08-01,7,4108\r\n",
+        "p.csv",
+    )
+    .unwrap();
+    assert_eq!(b.len(), 2);
+    // Line numbers still count the blank lines.
+    let (line, _, _) = parse_err(Boardings::from_csv_str(
+        "date,hour,passengers\n\n2014-08-01,6,1639\n\n2014-08-01,6,1\n",
+        "p.csv",
+    ));
+    assert_eq!(line, 5);
+}
