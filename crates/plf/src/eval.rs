@@ -16,7 +16,7 @@ use crate::data::Dataset;
 use crate::error::PlfError;
 use crate::features::{Prepared, SampleSet, FEATURE_NAMES};
 use crate::models::{AnyModel, ModelKind, ModelParams, Regressor};
-use crate::rng::SplitMix64;
+use crate::rng::{seeded, shuffle, SplitMix64};
 use crate::tune::{rolling_origin_folds, CvConfig};
 
 /// Percentage points per PLF fraction.
@@ -165,7 +165,7 @@ pub fn permutation_importance(
             let mut x = f.validate.x();
             if let Some(k) = feature {
                 let mut col: Vec<f64> = x.iter().map(|r| r[k]).collect();
-                rng.shuffle(&mut col);
+                shuffle(rng, &mut col);
                 for (r, v) in x.iter_mut().zip(col) {
                     r[k] = v;
                 }
@@ -174,7 +174,7 @@ pub fn permutation_importance(
         }
         rmse_pp(&truth, &pred)
     };
-    let mut rng = SplitMix64::new(cfg.seed);
+    let mut rng = seeded(cfg.seed);
     let base = pooled(None, &mut rng);
     Ok(FEATURE_NAMES
         .iter()

@@ -18,7 +18,9 @@ use serde::{Deserialize, Serialize};
 use crate::data::{
     Boardings, Calendar, DailyWeather, Dataset, DayType, WeatherCondition, WeatherTable,
 };
-use crate::rng::SplitMix64;
+use rand::Rng;
+
+use crate::rng::{normal, seeded, SplitMix64};
 
 /// Hours covered by the profiles: 06..=21.
 pub const FIRST_HOUR: u8 = 6;
@@ -116,7 +118,7 @@ pub fn day_type(date: NaiveDate) -> DayType {
 
 /// Generates the synthetic dataset.
 pub fn generate(p: &SynthParams) -> Dataset {
-    let mut rng = SplitMix64::new(p.seed);
+    let mut rng = seeded(p.seed);
     let mut boardings = Boardings::new();
     let mut weather = WeatherTable::default();
     let mut calendar = Calendar::default();
@@ -129,17 +131,17 @@ pub fn generate(p: &SynthParams) -> Dataset {
         // Weather: day condition from a Markov chain, night condition near it.
         let wet_prob = 0.45 - 0.25 * season;
         cond = next_condition(&mut rng, cond, wet_prob);
-        let night = if rng.uniform() < 0.6 {
+        let night = if rng.random::<f64>() < 0.6 {
             cond
         } else {
             next_condition(&mut rng, cond, wet_prob)
         };
-        let temp_high_c = (34.0 - 17.0 * season.powf(1.3) + 1.5 * rng.normal()
+        let temp_high_c = (34.0 - 17.0 * season.powf(1.3) + 1.5 * normal(&mut rng)
             - if cond.is_wet() { 1.5 } else { 0.0 })
         .round();
-        let temp_low_c = (temp_high_c - 6.0 - 3.0 * rng.uniform()).round();
+        let temp_low_c = (temp_high_c - 6.0 - 3.0 * rng.random::<f64>()).round();
         let wind = |rng: &mut SplitMix64| {
-            let u = rng.uniform();
+            let u = rng.random::<f64>();
             if u < 0.85 {
                 3
             } else if u < 0.96 {
@@ -168,12 +170,12 @@ pub fn generate(p: &SynthParams) -> Dataset {
         let day_factor = factor
             * (1.0 - p.rain_loss_per_step * rain_steps(w.weather_day))
             * (1.0 + p.temp_effect_per_c * (w.temp_high_c - 25.0))
-            * (1.0 + p.day_noise_sd * rng.normal());
+            * (1.0 + p.day_noise_sd * normal(&mut rng));
         let evening_factor = 1.0 - p.rain_loss_per_step * rain_steps(w.weather_night);
         for (k, base) in profile.iter().enumerate() {
             let hour = FIRST_HOUR + k as u8;
             let ev = if hour >= 18 { evening_factor } else { 1.0 };
-            let noise = 1.0 + p.hour_noise_sd * rng.normal();
+            let noise = 1.0 + p.hour_noise_sd * normal(&mut rng);
             let count = (base * day_factor * ev * noise).round().max(0.0) as u32;
             boardings.insert(date, hour, count);
         }
@@ -198,10 +200,10 @@ pub fn generate(p: &SynthParams) -> Dataset {
 /// One step of the weather chain: stay with probability 0.5, else draw dry or wet.
 fn next_condition(rng: &mut SplitMix64, cur: WeatherCondition, wet_prob: f64) -> WeatherCondition {
     use WeatherCondition as W;
-    if rng.uniform() < 0.5 {
+    if rng.random::<f64>() < 0.5 {
         return cur;
     }
-    if rng.uniform() < wet_prob {
+    if rng.random::<f64>() < wet_prob {
         let wet = [
             (W::Shower, 0.1),
             (W::Thundershower, 0.3),
@@ -226,7 +228,7 @@ fn next_condition(rng: &mut SplitMix64, cur: WeatherCondition, wet_prob: f64) ->
 
 fn pick(rng: &mut SplitMix64, table: &[(WeatherCondition, f64)]) -> WeatherCondition {
     let total: f64 = table.iter().map(|(_, w)| w).sum();
-    let mut u = rng.uniform() * total;
+    let mut u = rng.random::<f64>() * total;
     for &(c, w) in table {
         if u < w {
             return c;

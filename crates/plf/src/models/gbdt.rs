@@ -15,7 +15,7 @@ use super::tree::{grow, normalise, presort, RegressionTree, TreeParams};
 use super::{check_training_set, Fit, Regressor};
 use crate::error::{ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
-use crate::rng::SplitMix64;
+use crate::rng::{seeded, shuffle};
 
 /// GBDT parameters (defaults chosen by time-ordered CV inside the training range; see README).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -159,7 +159,7 @@ impl Fit for ValidGbdtParams {
         let mut residual = vec![0.0; n];
         let sorted = presort(x);
         let n_bag = ((p.subsample * n as f64).round() as usize).clamp(1, n);
-        let mut rng = SplitMix64::new(p.seed);
+        let mut rng = seeded(p.seed);
         let mut in_bag = vec![true; n];
         let mut perm: Vec<usize> = (0..n).collect();
         let mut trees = Vec::with_capacity(p.n_trees);
@@ -168,7 +168,7 @@ impl Fit for ValidGbdtParams {
                 residual[i] = y[i] - f[i];
             }
             let lists = if n_bag < n {
-                rng.shuffle(&mut perm);
+                shuffle(&mut rng, &mut perm);
                 in_bag.iter_mut().for_each(|b| *b = false);
                 perm[..n_bag].iter().for_each(|&i| in_bag[i] = true);
                 std::array::from_fn(|k| {

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use super::{check_training_set, Fit, Regressor};
 use crate::error::{ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
-use crate::rng::SplitMix64;
+use crate::rng::{normal, seeded, shuffle};
 
 /// Optimiser of the perceptron.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -198,7 +198,7 @@ impl Fit for ValidMlpParams {
         let sizes = vec![N_FEATURES, p.hidden[0], p.hidden[1], 1];
         let (lay, n_params) = layout(&sizes);
         let n_layers = sizes.len() - 1;
-        let mut rng = SplitMix64::new(p.seed);
+        let mut rng = seeded(p.seed);
         let mut theta = vec![0.0; n_params];
         for l in 0..n_layers {
             let (n_in, n_out) = (sizes[l], sizes[l + 1]);
@@ -207,7 +207,7 @@ impl Fit for ValidMlpParams {
             let sd = (gain / n_in as f64).sqrt();
             let (ow, _) = lay[l];
             for w in &mut theta[ow..ow + n_in * n_out] {
-                *w = sd * rng.normal();
+                *w = sd * normal(&mut rng);
             }
         }
         let mut grad = vec![0.0; n_params];
@@ -223,7 +223,7 @@ impl Fit for ValidMlpParams {
         let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
         let mut step = 0i32;
         for epoch in 0..p.epochs {
-            rng.shuffle(&mut order);
+            shuffle(&mut rng, &mut order);
             let mut loss = 0.0;
             for batch in order.chunks(p.batch_size) {
                 grad.iter_mut().for_each(|g| *g = 0.0);
@@ -308,16 +308,18 @@ impl Fit for ValidMlpParams {
 
 #[cfg(test)]
 mod tests {
+    use rand::Rng;
+
     use super::*;
 
     fn linear_data() -> (Vec<FeatureRow>, Vec<f64>) {
-        let mut rng = SplitMix64::new(3);
+        let mut rng = seeded(3);
         let mut x = Vec::new();
         let mut y = Vec::new();
         for _ in 0..400 {
             let mut r = [0.0; N_FEATURES];
             for v in r.iter_mut() {
-                *v = rng.uniform() * 10.0;
+                *v = rng.random::<f64>() * 10.0;
             }
             y.push(0.1 + 0.03 * r[0] - 0.02 * r[4] + 0.01 * r[8]);
             x.push(r);
