@@ -107,6 +107,68 @@ pub enum ModelError {
     Diverged { model: &'static str, epoch: usize },
 }
 
+/// What is wrong with a model read from a file. `path` locates the offending value inside the
+/// model's JSON object (`trees[3].nodes[5].left`), so the file can be inspected or fixed.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum InvalidModel {
+    /// A list the model cannot work without is empty (no trees, no tree nodes).
+    #[error("`{path}` is empty: expected {expected}")]
+    Empty {
+        path: String,
+        expected: &'static str,
+    },
+    /// A value outside what the model can use (a child index, a feature index, a width).
+    #[error("`{path}` = {value}: expected {expected}")]
+    OutOfRange {
+        path: String,
+        value: String,
+        expected: String,
+    },
+    /// A NaN or infinite number where prediction needs a finite one.
+    #[error("`{path}` = {value}: expected a finite number")]
+    NonFinite { path: String, value: f64 },
+    /// A table with the wrong number of entries.
+    #[error("`{path}` has {found} entries, expected {expected}")]
+    Shape {
+        path: String,
+        found: usize,
+        expected: usize,
+    },
+    /// The perceptron's parameter vector does not fit its layer sizes.
+    #[error("`theta` has {found} weights and biases but layer sizes {sizes:?} need {expected}: the layers do not chain")]
+    LayerMismatch {
+        sizes: Vec<usize>,
+        found: usize,
+        expected: usize,
+    },
+}
+
+impl InvalidModel {
+    pub(crate) fn out_of_range(
+        path: String,
+        value: impl ToString,
+        expected: impl Into<String>,
+    ) -> Self {
+        Self::OutOfRange {
+            path,
+            value: value.to_string(),
+            expected: expected.into(),
+        }
+    }
+
+    /// An error for `value` at `path` unless it is finite.
+    pub(crate) fn check_finite(path: impl FnOnce() -> String, value: f64) -> Result<(), Self> {
+        if value.is_finite() {
+            Ok(())
+        } else {
+            Err(Self::NonFinite {
+                path: path(),
+                value,
+            })
+        }
+    }
+}
+
 /// Errors while saving or loading a trained predictor.
 #[derive(Debug, Error)]
 pub enum PersistError {
@@ -118,6 +180,21 @@ pub enum PersistError {
     },
     #[error("model file is not valid JSON for a PLF predictor: {0}")]
     Json(#[from] serde_json::Error),
+    /// A field of the file has the wrong type or is missing; `path` names it
+    /// (`model.trees[0].nodes[2].feature`).
+    #[error("model file: bad field `{path}`: {source}")]
+    Field {
+        path: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The file parses but its model is unusable (a cycle in a tree, wrong shapes, NaN, ...).
+    #[error("model file holds an invalid {kind} model: {source}")]
+    InvalidModel {
+        kind: &'static str,
+        #[source]
+        source: InvalidModel,
+    },
     #[error("model file has no integer `format_version` field")]
     MissingVersion,
     #[error("model file format_version {found} is not supported (this build reads {expected})")]

@@ -31,7 +31,9 @@ pub use data::{
     Boardings, Calendar, DailyWeather, Dataset, DayType, HourlyCount, WeatherCondition,
     WeatherTable,
 };
-pub use error::{DataError, ModelError, ParamError, ParseReason, PersistError, PlfError};
+pub use error::{
+    DataError, InvalidModel, ModelError, ParamError, ParseReason, PersistError, PlfError,
+};
 pub use eval::{evaluate, EvalConfig, Evaluation};
 pub use features::{
     feature_row, DayConditions, FeatureRow, PlfScale, Prepared, SampleSet, FEATURE_NAMES,

@@ -13,6 +13,7 @@ use crate::clean::CleaningParams;
 use crate::data::Dataset;
 use crate::error::{PersistError, PlfError};
 use crate::features::{feature_row, DayConditions, FeatureRow, PlfScale, Prepared};
+use crate::models::field_error;
 use crate::models::{AnyModel, ModelKind, ModelParams, Regressor};
 
 /// Version of the saved-model JSON format this build writes and reads.
@@ -35,6 +36,17 @@ pub struct Predictor {
     pub cleaning: CleaningParams,
     /// The fitted model.
     pub model: AnyModel,
+}
+
+/// The fields of a saved [`Predictor`] other than its model (read separately, with paths).
+#[derive(Deserialize)]
+struct PredictorHeader {
+    format_version: u32,
+    line: u32,
+    trained_to: NaiveDate,
+    train_rows: usize,
+    scale: PlfScale,
+    cleaning: CleaningParams,
 }
 
 impl Predictor {
@@ -113,9 +125,13 @@ impl Predictor {
         serde_json::to_string(self).unwrap_or_default()
     }
 
-    /// Reads a predictor from JSON; the `format_version` is checked before anything else.
+    /// Reads a predictor from JSON. The `format_version` is checked before anything else, then
+    /// every field; a field of the wrong type is [`PersistError::Field`] naming its path
+    /// (`model.trees[0].nodes[2].feature`), and a model that would hang or panic at prediction
+    /// time (a cycle in a tree, wrong shapes, NaN weights, ...) is
+    /// [`PersistError::InvalidModel`].
     pub fn from_json(text: &str) -> Result<Self, PersistError> {
-        let value: serde_json::Value = serde_json::from_str(text)?;
+        let mut value: serde_json::Value = serde_json::from_str(text)?;
         let version = value
             .get("format_version")
             .and_then(serde_json::Value::as_u64)
@@ -126,7 +142,25 @@ impl Predictor {
                 expected: FORMAT_VERSION,
             });
         }
-        Ok(serde_json::from_value(value)?)
+        let model = value
+            .as_object_mut()
+            .and_then(|o| o.remove("model"))
+            .ok_or_else(|| field_error("model".into(), "missing: expected the fitted model"))?;
+        let model = AnyModel::from_json_value(model, "model.")?;
+        let h: PredictorHeader =
+            serde_path_to_error::deserialize(value).map_err(|e| PersistError::Field {
+                path: e.path().to_string(),
+                source: e.into_inner(),
+            })?;
+        Ok(Self {
+            format_version: h.format_version,
+            line: h.line,
+            trained_to: h.trained_to,
+            train_rows: h.train_rows,
+            scale: h.scale,
+            cleaning: h.cleaning,
+            model,
+        })
     }
 
     /// Writes the predictor to a JSON file.

@@ -11,9 +11,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::tree::{grow, normalise, presort, RegressionTree, TreeParams};
+use super::tree::{grow, normalise, presort, RawTree, RegressionTree, TreeParams};
 use super::{check_training_set, Fit, Regressor};
-use crate::error::{ModelError, ParamError};
+use crate::error::{InvalidModel, ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
 use crate::rng::{seeded, shuffle};
 
@@ -95,8 +95,9 @@ impl ValidGbdtParams {
     }
 }
 
-/// A fitted GBDT ensemble.
+/// A fitted GBDT ensemble. Deserialising one validates it ([`Gbdt::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawGbdt")]
 pub struct Gbdt {
     /// Baseline b: mean training PLF.
     pub baseline: f64,
@@ -105,7 +106,52 @@ pub struct Gbdt {
     trees: Vec<RegressionTree>,
 }
 
+/// The serialised fields of a [`Gbdt`], not yet validated (nor are its trees).
+#[derive(Deserialize)]
+pub(crate) struct RawGbdt {
+    baseline: f64,
+    learning_rate: f64,
+    trees: Vec<RawTree>,
+}
+
+impl TryFrom<RawGbdt> for Gbdt {
+    type Error = InvalidModel;
+
+    fn try_from(raw: RawGbdt) -> Result<Self, InvalidModel> {
+        let m = Gbdt {
+            baseline: raw.baseline,
+            learning_rate: raw.learning_rate,
+            trees: raw.trees.into_iter().map(RawTree::into_unchecked).collect(),
+        };
+        m.validate()?;
+        Ok(m)
+    }
+}
+
 impl Gbdt {
+    /// Checks that prediction can use the ensemble: at least one tree, a finite baseline, a
+    /// learning rate in (0, 1] and every tree valid ([`RegressionTree::validate`]).
+    pub fn validate(&self) -> Result<(), InvalidModel> {
+        if self.trees.is_empty() {
+            return Err(InvalidModel::Empty {
+                path: "trees".into(),
+                expected: "at least one tree",
+            });
+        }
+        InvalidModel::check_finite(|| "baseline".into(), self.baseline)?;
+        if !(self.learning_rate > 0.0 && self.learning_rate <= 1.0) {
+            return Err(InvalidModel::out_of_range(
+                "learning_rate".into(),
+                self.learning_rate,
+                "a value in (0, 1]",
+            ));
+        }
+        for (t, tree) in self.trees.iter().enumerate() {
+            tree.validate_at(&format!("trees[{t}]."))?;
+        }
+        Ok(())
+    }
+
     /// The trees.
     pub fn trees(&self) -> &[RegressionTree] {
         &self.trees
@@ -339,5 +385,21 @@ mod tests {
         ] {
             assert!(bad.check().is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn validate_rejects_a_non_finite_baseline() {
+        let (x, y) = grid();
+        let p = GbdtParams {
+            n_trees: 2,
+            ..GbdtParams::default()
+        };
+        let mut m = p.check().unwrap().fit(&x, &y).unwrap();
+        m.validate().unwrap();
+        m.baseline = f64::NAN;
+        assert!(matches!(
+            m.validate(),
+            Err(InvalidModel::NonFinite { path, .. }) if path == "baseline"
+        ));
     }
 }

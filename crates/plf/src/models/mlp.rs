@@ -11,7 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{check_training_set, Fit, Regressor};
-use crate::error::{ModelError, ParamError};
+use crate::error::{InvalidModel, ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
 use crate::rng::{normal, seeded, shuffle};
 
@@ -65,7 +65,7 @@ pub struct ValidMlpParams(MlpParams);
 impl MlpParams {
     /// Validates the parameters.
     pub fn check(&self) -> Result<ValidMlpParams, ParamError> {
-        if self.hidden.iter().any(|&h| h == 0 || h > 4096) {
+        if self.hidden.iter().any(|&h| h == 0 || h > MAX_HIDDEN) {
             return Err(ParamError::new(
                 "hidden",
                 format!("{:?}", self.hidden),
@@ -99,8 +99,12 @@ impl ValidMlpParams {
     }
 }
 
-/// A trained perceptron.
+/// Widest hidden layer the parameters accept (and a loaded model may have).
+const MAX_HIDDEN: usize = 4096;
+
+/// A trained perceptron. Deserialising one validates it ([`Mlp::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawMlp")]
 pub struct Mlp {
     /// Layer widths: [9, h1, h2, 1].
     sizes: Vec<usize>,
@@ -110,6 +114,103 @@ pub struct Mlp {
     x_std: [f64; N_FEATURES],
     y_mean: f64,
     y_std: f64,
+}
+
+/// The serialised fields of an [`Mlp`], not yet validated.
+#[derive(Deserialize)]
+pub(crate) struct RawMlp {
+    sizes: Vec<usize>,
+    theta: Vec<f64>,
+    x_mean: [f64; N_FEATURES],
+    x_std: [f64; N_FEATURES],
+    y_mean: f64,
+    y_std: f64,
+}
+
+impl TryFrom<RawMlp> for Mlp {
+    type Error = InvalidModel;
+
+    fn try_from(r: RawMlp) -> Result<Self, InvalidModel> {
+        let m = Mlp {
+            sizes: r.sizes,
+            theta: r.theta,
+            x_mean: r.x_mean,
+            x_std: r.x_std,
+            y_mean: r.y_mean,
+            y_std: r.y_std,
+        };
+        m.validate()?;
+        Ok(m)
+    }
+}
+
+impl Mlp {
+    /// Checks that prediction can use the network: layer sizes `[9, h1, h2, 1]` with hidden
+    /// widths in 1..=4096, a parameter vector of exactly the length those layers need, all
+    /// weights finite, finite input/target means and finite positive standard deviations.
+    pub fn validate(&self) -> Result<(), InvalidModel> {
+        let s = &self.sizes;
+        if s.len() != 4 {
+            return Err(InvalidModel::Shape {
+                path: "sizes".into(),
+                found: s.len(),
+                expected: 4,
+            });
+        }
+        if s[0] != N_FEATURES {
+            return Err(InvalidModel::out_of_range(
+                "sizes[0]".into(),
+                s[0],
+                format!("the input width {N_FEATURES} (one per feature)"),
+            ));
+        }
+        for (l, &h) in s.iter().enumerate().take(3).skip(1) {
+            if h == 0 || h > MAX_HIDDEN {
+                return Err(InvalidModel::out_of_range(
+                    format!("sizes[{l}]"),
+                    h,
+                    format!("a hidden width 1..={MAX_HIDDEN}"),
+                ));
+            }
+        }
+        if s[3] != 1 {
+            return Err(InvalidModel::out_of_range(
+                "sizes[3]".into(),
+                s[3],
+                "1 (one output)",
+            ));
+        }
+        let (_, expected) = layout(s);
+        if self.theta.len() != expected {
+            return Err(InvalidModel::LayerMismatch {
+                sizes: s.clone(),
+                found: self.theta.len(),
+                expected,
+            });
+        }
+        for (k, &v) in self.theta.iter().enumerate() {
+            InvalidModel::check_finite(|| format!("theta[{k}]"), v)?;
+        }
+        for f in 0..N_FEATURES {
+            InvalidModel::check_finite(|| format!("x_mean[{f}]"), self.x_mean[f])?;
+            check_std(format!("x_std[{f}]"), self.x_std[f])?;
+        }
+        InvalidModel::check_finite(|| "y_mean".into(), self.y_mean)?;
+        check_std("y_std".into(), self.y_std)
+    }
+}
+
+/// A standardisation divisor must be finite and positive.
+fn check_std(path: String, v: f64) -> Result<(), InvalidModel> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(InvalidModel::out_of_range(
+            path,
+            v,
+            "a finite standard deviation > 0",
+        ))
+    }
 }
 
 /// Offsets of each layer's weights and biases in `theta`.
@@ -385,5 +486,35 @@ mod tests {
             ..MlpParams::default()
         };
         assert_eq!(bad.check().unwrap_err().param, "learning_rate");
+    }
+
+    #[test]
+    fn validate_rejects_non_finite_weights_and_statistics() {
+        let (x, y) = linear_data();
+        let p = MlpParams {
+            hidden: [4, 3],
+            epochs: 1,
+            ..MlpParams::default()
+        };
+        let m = p.check().unwrap().fit(&x, &y).unwrap();
+        m.validate().unwrap();
+        let mut bad = m.clone();
+        bad.theta[5] = f64::NAN;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::NonFinite { path, .. }) if path == "theta[5]"
+        ));
+        let mut bad = m.clone();
+        bad.x_std[2] = f64::INFINITY;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::OutOfRange { path, .. }) if path == "x_std[2]"
+        ));
+        let mut bad = m;
+        bad.y_mean = f64::NEG_INFINITY;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::NonFinite { .. })
+        ));
     }
 }

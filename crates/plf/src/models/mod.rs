@@ -11,9 +11,10 @@ pub mod gbdt;
 pub mod mlp;
 pub mod tree;
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::error::ModelError;
+use crate::error::{InvalidModel, ModelError, PersistError};
 use crate::features::{FeatureRow, N_FEATURES};
 
 pub use average::{AverageModel, AverageParams};
@@ -73,6 +74,10 @@ pub(crate) fn check_training_set(
 }
 
 /// Any of the four models; the form in which models are saved and loaded.
+///
+/// Deserialisation validates the model (each model's `validate`), so a model read from a
+/// file never hangs or panics at prediction time; [`AnyModel::from_json`] and
+/// [`crate::Predictor::from_json`] report what is wrong as a typed [`PersistError`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum AnyModel {
@@ -80,6 +85,86 @@ pub enum AnyModel {
     Tree(RegressionTree),
     Gbdt(Gbdt),
     Nn(Mlp),
+}
+
+impl AnyModel {
+    /// Checks the model (see [`RegressionTree::validate`], [`Gbdt::validate`],
+    /// [`Mlp::validate`], [`AverageModel::validate`]).
+    pub fn validate(&self) -> Result<(), InvalidModel> {
+        match self {
+            Self::Average(m) => m.validate(),
+            Self::Tree(m) => m.validate(),
+            Self::Gbdt(m) => m.validate(),
+            Self::Nn(m) => m.validate(),
+        }
+    }
+
+    /// Reads and validates a model saved as JSON (`{"kind": "gbdt", ...}`).
+    pub fn from_json(text: &str) -> Result<Self, PersistError> {
+        Self::from_json_value(serde_json::from_str(text)?, "")
+    }
+
+    /// Reads and validates a model from parsed JSON. Error paths are prefixed with `at`
+    /// (`"model."` inside a predictor file). The model is read in two steps, `kind` first and
+    /// then the variant's fields, because serde's internally tagged enums lose the field path
+    /// of an error.
+    pub(crate) fn from_json_value(
+        value: serde_json::Value,
+        at: &str,
+    ) -> Result<Self, PersistError> {
+        let kind = match value.get("kind").and_then(serde_json::Value::as_str) {
+            Some(k) => k.to_owned(),
+            None => {
+                return Err(field_error(
+                    format!("{at}kind"),
+                    "missing or not a string: expected average, tree, gbdt or nn",
+                ))
+            }
+        };
+        fn checked<R, M>(
+            value: serde_json::Value,
+            at: &str,
+            kind: &'static str,
+        ) -> Result<M, PersistError>
+        where
+            R: DeserializeOwned,
+            M: TryFrom<R, Error = InvalidModel>,
+        {
+            let raw: R = serde_path_to_error::deserialize(value).map_err(|e| {
+                let path = e.path().to_string();
+                let path = if path == "." {
+                    at.trim_end_matches('.').to_owned()
+                } else {
+                    format!("{at}{path}")
+                };
+                PersistError::Field {
+                    path,
+                    source: e.into_inner(),
+                }
+            })?;
+            M::try_from(raw).map_err(|source| PersistError::InvalidModel { kind, source })
+        }
+        Ok(match kind.as_str() {
+            "average" => Self::Average(checked::<average::RawAverage, _>(value, at, "average")?),
+            "tree" => Self::Tree(checked::<tree::RawTree, _>(value, at, "tree")?),
+            "gbdt" => Self::Gbdt(checked::<gbdt::RawGbdt, _>(value, at, "gbdt")?),
+            "nn" => Self::Nn(checked::<mlp::RawMlp, _>(value, at, "nn")?),
+            other => {
+                return Err(field_error(
+                    format!("{at}kind"),
+                    &format!("unknown model kind `{other}`: expected average, tree, gbdt or nn"),
+                ))
+            }
+        })
+    }
+}
+
+/// A [`PersistError::Field`] with our own message.
+pub(crate) fn field_error(path: String, msg: &str) -> PersistError {
+    PersistError::Field {
+        path,
+        source: <serde_json::Error as serde::de::Error>::custom(msg),
+    }
 }
 
 impl Regressor for AnyModel {

@@ -15,7 +15,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{check_training_set, Fit, Regressor};
-use crate::error::{ModelError, ParamError};
+use crate::error::{InvalidModel, ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
 
 /// Regression tree parameters (defaults chosen by time-ordered CV; see the crate README).
@@ -94,14 +94,105 @@ pub struct Node {
 }
 
 /// A fitted regression tree.
+///
+/// Deserialising one validates it ([`RegressionTree::validate`]): a tree read from a file
+/// cannot loop or index out of bounds at prediction time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawTree")]
 pub struct RegressionTree {
     nodes: Vec<Node>,
     /// SSE reduction per feature, summed over the tree's splits (un-normalised).
     sse_reduction: [f64; N_FEATURES],
 }
 
+/// The serialised fields of a [`RegressionTree`], not yet validated.
+#[derive(Deserialize)]
+pub(crate) struct RawTree {
+    nodes: Vec<Node>,
+    sse_reduction: [f64; N_FEATURES],
+}
+
+impl RawTree {
+    /// The tree these fields describe, unchecked (the caller validates).
+    pub(crate) fn into_unchecked(self) -> RegressionTree {
+        RegressionTree {
+            nodes: self.nodes,
+            sse_reduction: self.sse_reduction,
+        }
+    }
+}
+
+impl TryFrom<RawTree> for RegressionTree {
+    type Error = InvalidModel;
+
+    fn try_from(raw: RawTree) -> Result<Self, InvalidModel> {
+        let tree = raw.into_unchecked();
+        tree.validate()?;
+        Ok(tree)
+    }
+}
+
 impl RegressionTree {
+    /// Checks that prediction can use the tree: at least one node; every split on a feature
+    /// index `< N_FEATURES` at a finite threshold; both children of a split *after* it in the
+    /// node array and inside it (the builder writes parents first, so this excludes cycles and
+    /// guarantees that a prediction walk ends within `nodes.len()` steps); finite node values;
+    /// finite, non-negative importances.
+    pub fn validate(&self) -> Result<(), InvalidModel> {
+        self.validate_at("")
+    }
+
+    /// [`Self::validate`] with error paths under `prefix` (e.g. `trees[3].`).
+    pub(crate) fn validate_at(&self, prefix: &str) -> Result<(), InvalidModel> {
+        let n_nodes = self.nodes.len();
+        if n_nodes == 0 {
+            return Err(InvalidModel::Empty {
+                path: format!("{prefix}nodes"),
+                expected: "at least the root node",
+            });
+        }
+        for (i, n) in self.nodes.iter().enumerate() {
+            let path = |field: &str| format!("{prefix}nodes[{i}].{field}");
+            InvalidModel::check_finite(|| path("value"), n.value)?;
+            if n.feature == LEAF {
+                continue;
+            }
+            if usize::from(n.feature) >= N_FEATURES {
+                return Err(InvalidModel::out_of_range(
+                    path("feature"),
+                    n.feature,
+                    format!(
+                        "a feature index 0..={} (or {LEAF} for a leaf)",
+                        N_FEATURES - 1
+                    ),
+                ));
+            }
+            InvalidModel::check_finite(|| path("threshold"), n.threshold)?;
+            for (side, child) in [("left", n.left), ("right", n.right)] {
+                let c = child as usize;
+                if c <= i || c >= n_nodes {
+                    return Err(InvalidModel::out_of_range(
+                        path(side),
+                        child,
+                        format!(
+                            "a later node {}..={} (a child at or before its parent makes a cycle)",
+                            i + 1,
+                            n_nodes - 1
+                        ),
+                    ));
+                }
+            }
+        }
+        for (f, &v) in self.sse_reduction.iter().enumerate() {
+            let path = || format!("{prefix}sse_reduction[{f}]");
+            InvalidModel::check_finite(path, v)?;
+            if v < 0.0 {
+                return Err(InvalidModel::out_of_range(path(), v, "a reduction >= 0"));
+            }
+        }
+        Ok(())
+    }
+
     /// The nodes (root first).
     pub fn nodes(&self) -> &[Node] {
         &self.nodes
@@ -114,15 +205,19 @@ impl RegressionTree {
 
     /// Depth of the deepest leaf (root = 0).
     pub fn depth(&self) -> usize {
-        fn go(nodes: &[Node], i: usize) -> usize {
-            let n = &nodes[i];
+        // Iterative, so a long chain of nodes in a (validated) file cannot overflow the stack.
+        let mut deepest = 0;
+        let mut stack = vec![(0usize, 0usize)];
+        while let Some((i, d)) = stack.pop() {
+            let Some(n) = self.nodes.get(i) else { continue };
             if n.feature == LEAF {
-                0
+                deepest = deepest.max(d);
             } else {
-                1 + go(nodes, n.left as usize).max(go(nodes, n.right as usize))
+                stack.push((n.left as usize, d + 1));
+                stack.push((n.right as usize, d + 1));
             }
         }
-        go(&self.nodes, 0)
+        deepest
     }
 
     /// SSE reduction per feature (un-normalised), used to aggregate importance over an ensemble.
@@ -449,6 +544,38 @@ mod tests {
         assert!(matches!(
             p.fit(&[row(f64::NAN, 1.0)], &[0.1]),
             Err(ModelError::NonFinite { row: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn validate_rejects_non_finite_numbers() {
+        // JSON cannot carry them, but other serde formats and code can.
+        let x: Vec<FeatureRow> = (0..10).map(|i| row(f64::from(i), 0.0)).collect();
+        let y: Vec<f64> = (0..10).map(|i| f64::from(i % 3)).collect();
+        let p = TreeParams {
+            min_samples_leaf: 1,
+            ..TreeParams::default()
+        };
+        let t = p.check().unwrap().fit(&x, &y).unwrap();
+        t.validate().unwrap();
+        let mut bad = t.clone();
+        bad.nodes[0].threshold = f64::NAN;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::NonFinite { path, .. }) if path == "nodes[0].threshold"
+        ));
+        let mut bad = t.clone();
+        let leaf = bad.nodes.iter().position(|n| n.feature == LEAF).unwrap();
+        bad.nodes[leaf].value = f64::INFINITY;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::NonFinite { .. })
+        ));
+        let mut bad = t;
+        bad.sse_reduction[0] = -1.0;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::OutOfRange { .. })
         ));
     }
 }
