@@ -101,6 +101,14 @@ pub enum ModelError {
         features: usize,
         targets: usize,
     },
+    #[error(
+        "cannot fit {model}: the records have {found} columns, expected the {expected} features"
+    )]
+    WrongFeatureCount {
+        model: &'static str,
+        expected: usize,
+        found: usize,
+    },
     #[error("cannot fit {model}: non-finite value in row {row}")]
     NonFinite { model: &'static str, row: usize },
     #[error("{model} diverged during training (non-finite loss at epoch {epoch})")]
@@ -212,6 +220,10 @@ pub enum PlfError {
     Model(#[from] ModelError),
     #[error(transparent)]
     Persist(#[from] PersistError),
+    /// An error raised by linfa itself (its `Fit` trait requires the conversion; the fits of
+    /// this crate report their own errors).
+    #[error(transparent)]
+    Linfa(#[from] linfa::Error),
     /// No usable (clean) training day before the given date.
     #[error("no clean training day on or before {last_day}")]
     NoTrainingData { last_day: NaiveDate },

@@ -13,6 +13,7 @@
 //! | 8 | wind level | the larger of the day and night wind-force upper bounds, Beaufort |
 
 use chrono::{Datelike, NaiveDate};
+use ndarray::{Array1, Array2, Ix1};
 use serde::{Deserialize, Serialize};
 
 use crate::clean::{CleanReport, CleaningParams};
@@ -176,6 +177,15 @@ impl SampleSet {
     /// Targets (PLF fractions).
     pub fn y(&self) -> Vec<f64> {
         self.samples.iter().map(|s| s.plf).collect()
+    }
+
+    /// The samples as a linfa dataset: records `n × 9` in Fig. 21 order (named by
+    /// [`FEATURE_NAMES`]) and PLF targets, for linfa's `Fit`, `Predict` and metrics.
+    pub fn to_linfa(&self) -> linfa::Dataset<f64, f64, Ix1> {
+        let records =
+            Array2::from_shape_fn((self.len(), N_FEATURES), |(i, f)| self.samples[i].x[f]);
+        let targets = Array1::from_iter(self.samples.iter().map(|s| s.plf));
+        linfa::Dataset::new(records, targets).with_feature_names(FEATURE_NAMES.to_vec())
     }
 
     /// Distinct dates, ascending.

@@ -9,6 +9,7 @@
 //! Feature importance is the total SSE reduction of each feature's splits over all trees,
 //! normalised to sum 1.
 
+use ref_cast::{ref_cast_custom, RefCastCustom};
 use serde::{Deserialize, Serialize};
 
 use super::tree::{grow, normalise, presort, RawTree, RegressionTree, TreeParams};
@@ -51,13 +52,21 @@ impl Default for GbdtParams {
     }
 }
 
-/// Checked [`GbdtParams`].
-#[derive(Debug, Clone, PartialEq)]
+/// Checked [`GbdtParams`]: the same struct, known to be valid. Made by `GbdtParams::check()` or
+/// [`linfa::ParamGuard`] (`check_ref` views the parameters in place, hence `repr(transparent)`).
+#[derive(Debug, Clone, PartialEq, RefCastCustom)]
+#[repr(transparent)]
 pub struct ValidGbdtParams(GbdtParams);
 
 impl GbdtParams {
-    /// Validates the parameters.
+    /// Validates the parameters (the same rules as [`linfa::ParamGuard::check_ref`]).
     pub fn check(&self) -> Result<ValidGbdtParams, ParamError> {
+        self.validate()?;
+        Ok(ValidGbdtParams(self.clone()))
+    }
+
+    /// The validation rules.
+    pub(crate) fn validate(&self) -> Result<(), ParamError> {
         if self.n_trees == 0 || self.n_trees > 100_000 {
             return Err(ParamError::new("n_trees", self.n_trees, "1..=100000"));
         }
@@ -75,8 +84,7 @@ impl GbdtParams {
                 "a fraction in (0, 1]",
             ));
         }
-        self.tree_params().check()?;
-        Ok(ValidGbdtParams(self.clone()))
+        self.tree_params().validate()
     }
 
     fn tree_params(&self) -> TreeParams {
@@ -89,6 +97,13 @@ impl GbdtParams {
 }
 
 impl ValidGbdtParams {
+    #[ref_cast_custom]
+    pub(crate) fn from_checked_ref(params: &GbdtParams) -> &Self;
+
+    pub(crate) fn from_checked(params: GbdtParams) -> Self {
+        Self(params)
+    }
+
     /// The checked parameters.
     pub fn params(&self) -> &GbdtParams {
         &self.0

@@ -8,6 +8,7 @@
 //! (default) or plain SGD. Initialisation and the per-epoch shuffle come from a seeded
 //! generator, so a fit is deterministic.
 
+use ref_cast::{ref_cast_custom, RefCastCustom};
 use serde::{Deserialize, Serialize};
 
 use super::{check_training_set, Fit, Regressor};
@@ -58,13 +59,21 @@ impl Default for MlpParams {
     }
 }
 
-/// Checked [`MlpParams`].
-#[derive(Debug, Clone, PartialEq)]
+/// Checked [`MlpParams`]: the same struct, known to be valid. Made by `MlpParams::check()` or
+/// [`linfa::ParamGuard`] (`check_ref` views the parameters in place, hence `repr(transparent)`).
+#[derive(Debug, Clone, PartialEq, RefCastCustom)]
+#[repr(transparent)]
 pub struct ValidMlpParams(MlpParams);
 
 impl MlpParams {
-    /// Validates the parameters.
+    /// Validates the parameters (the same rules as [`linfa::ParamGuard::check_ref`]).
     pub fn check(&self) -> Result<ValidMlpParams, ParamError> {
+        self.validate()?;
+        Ok(ValidMlpParams(self.clone()))
+    }
+
+    /// The validation rules.
+    pub(crate) fn validate(&self) -> Result<(), ParamError> {
         if self.hidden.iter().any(|&h| h == 0 || h > MAX_HIDDEN) {
             return Err(ParamError::new(
                 "hidden",
@@ -88,11 +97,18 @@ impl MlpParams {
         if !(self.l2 >= 0.0 && self.l2.is_finite()) {
             return Err(ParamError::new("l2", self.l2, "a finite value >= 0"));
         }
-        Ok(ValidMlpParams(self.clone()))
+        Ok(())
     }
 }
 
 impl ValidMlpParams {
+    #[ref_cast_custom]
+    pub(crate) fn from_checked_ref(params: &MlpParams) -> &Self;
+
+    pub(crate) fn from_checked(params: MlpParams) -> Self {
+        Self(params)
+    }
+
     /// The checked parameters.
     pub fn params(&self) -> &MlpParams {
         &self.0

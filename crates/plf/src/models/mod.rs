@@ -1,13 +1,23 @@
 //! The four PLF predictors behind one trait, and the model enum that persists them.
 //!
 //! Every learner follows the linfa pattern: a plain serde parameter struct with the shipped
-//! defaults (`TreeParams`, `GbdtParams`, `MlpParams`) is checked once (`check()`) into a
-//! `Valid…Params`, whose [`Fit::fit`] gives a model implementing [`Regressor`]. Targets and
-//! predictions are PLF fractions in [0, 1]; models may predict slightly outside that range and
-//! the [`crate::Predictor`] clips at its edge.
+//! defaults (`TreeParams`, `GbdtParams`, `MlpParams`) is checked once into a `Valid…Params`
+//! (`check()`, or [`linfa::ParamGuard`]'s `check_ref`/`check`), and fitting gives a model.
+//! Two ways to fit and predict, with bit-identical results:
+//! - the slice API: [`Fit::fit`] on `&[FeatureRow]` and PLF targets, then
+//!   [`Regressor::predict_row`] / [`Regressor::predict`];
+//! - linfa's traits (`linfa_api.rs`): `linfa::traits::Fit` on a `linfa::DatasetBase` of 9
+//!   `f64` columns and `f64` targets (e.g. [`crate::SampleSet::to_linfa`]), erroring with
+//!   [`crate::PlfError`], and `PredictInplace`, so `model.predict(&dataset)` and linfa's
+//!   `SingleTargetRegression` metrics (`r2`, `mean_squared_error`) work.
+//!
+//! Targets and predictions are PLF fractions in [0, 1]; models may predict slightly outside
+//! that range and the [`crate::Predictor`] clips at its edge. A model read from JSON is
+//! validated ([`AnyModel::validate`]) before it can predict.
 
 pub mod average;
 pub mod gbdt;
+mod linfa_api;
 pub mod mlp;
 pub mod tree;
 

@@ -12,6 +12,7 @@
 //! The search runs on per-feature index lists sorted once at the root and partitioned stably
 //! at each split, so a tree costs O(depth · features · N) after one sort.
 
+use ref_cast::{ref_cast_custom, RefCastCustom};
 use serde::{Deserialize, Serialize};
 
 use super::{check_training_set, Fit, Regressor};
@@ -40,13 +41,21 @@ impl Default for TreeParams {
     }
 }
 
-/// Checked [`TreeParams`].
-#[derive(Debug, Clone, PartialEq)]
+/// Checked [`TreeParams`]: the same struct, known to be valid. Made by `TreeParams::check()` or
+/// [`linfa::ParamGuard`] (`check_ref` views the parameters in place, hence `repr(transparent)`).
+#[derive(Debug, Clone, PartialEq, RefCastCustom)]
+#[repr(transparent)]
 pub struct ValidTreeParams(TreeParams);
 
 impl TreeParams {
-    /// Validates the parameters.
+    /// Validates the parameters (the same rules as [`linfa::ParamGuard::check_ref`]).
     pub fn check(&self) -> Result<ValidTreeParams, ParamError> {
+        self.validate()?;
+        Ok(ValidTreeParams(self.clone()))
+    }
+
+    /// The validation rules.
+    pub(crate) fn validate(&self) -> Result<(), ParamError> {
         if self.max_depth == 0 || self.max_depth > 64 {
             return Err(ParamError::new("max_depth", self.max_depth, "1..=64"));
         }
@@ -64,11 +73,18 @@ impl TreeParams {
                 "a finite value >= 0",
             ));
         }
-        Ok(ValidTreeParams(self.clone()))
+        Ok(())
     }
 }
 
 impl ValidTreeParams {
+    #[ref_cast_custom]
+    pub(crate) fn from_checked_ref(params: &TreeParams) -> &Self;
+
+    pub(crate) fn from_checked(params: TreeParams) -> Self {
+        Self(params)
+    }
+
     /// The checked parameters.
     pub fn params(&self) -> &TreeParams {
         &self.0
