@@ -1,5 +1,7 @@
-//! Tests on the real shared data, found through `EMS_DATA_DIR` (CI sets it to ../shared/data).
-//! Without it they say so on stderr and pass.
+//! Tests on the real shared data, found through `EMS_DATA_DIR` (`.ci/run` sets it to
+//! ../shared/data). They are `#[ignore]`d so that a plain `cargo test` does not need the data;
+//! run them with `EMS_DATA_DIR=../shared/data cargo test -p plf -- --include-ignored`. Run
+//! without `EMS_DATA_DIR`, they fail: a test that passes without its input proves nothing.
 
 use std::path::PathBuf;
 
@@ -7,13 +9,11 @@ use chrono::NaiveDate;
 use plf::eval::{evaluate, EvalConfig};
 use plf::{Dataset, DropReason};
 
-fn data_dir() -> Option<PathBuf> {
+/// The data directory; panics (fails the test) when `EMS_DATA_DIR` is unset or empty.
+fn data_dir() -> PathBuf {
     match std::env::var_os("EMS_DATA_DIR") {
-        Some(d) if !d.is_empty() => Some(PathBuf::from(d)),
-        _ => {
-            eprintln!("skipped: EMS_DATA_DIR not set");
-            None
-        }
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => panic!("EMS_DATA_DIR is not set: point it at the shared data folder to run this test"),
     }
 }
 
@@ -22,8 +22,9 @@ fn d(y: i32, m: u32, day: u32) -> NaiveDate {
 }
 
 #[test]
+#[ignore = "needs EMS_DATA_DIR"]
 fn real_files_load_and_the_known_outages_are_dropped() {
-    let Some(dir) = data_dir() else { return };
+    let dir = data_dir();
     for line in [11, 6] {
         let data = Dataset::load_dir(&dir, line).unwrap();
         let r = plf::clean::clean(data.boardings(), None, &plf::CleaningParams::default()).unwrap();
@@ -49,8 +50,9 @@ fn real_files_load_and_the_known_outages_are_dropped() {
 }
 
 #[test]
+#[ignore = "needs EMS_DATA_DIR"]
 fn real_data_meets_the_done_when_criteria() {
-    let Some(dir) = data_dir() else { return };
+    let dir = data_dir();
     let data = Dataset::load_dir(&dir, 11).unwrap();
     let cfg = EvalConfig::default_for(&data, false).unwrap();
     assert_eq!(cfg.train_to, d(2014, 12, 7));
@@ -106,8 +108,9 @@ fn real_data_meets_the_done_when_criteria() {
 }
 
 #[test]
+#[ignore = "needs EMS_DATA_DIR"]
 fn real_data_scenario_for_the_paper_hours() {
-    let Some(dir) = data_dir() else { return };
+    let dir = data_dir();
     let data = Dataset::load_dir(&dir, 11).unwrap();
     let r = plf::peak_offpeak(&data, d(2014, 12, 8), &[8, 12]).unwrap();
     eprintln!("{r:?}");
