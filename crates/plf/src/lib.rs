@@ -7,7 +7,9 @@
 //! - [`clean`]: outage-day removal;
 //! - [`features`]: the nine features of Fig. 21 and the PLF normalisation ([`PlfScale`]);
 //! - [`models`]: the four predictors (average, regression tree, GBDT, perceptron) behind
-//!   [`Regressor`], with linfa-style checked parameters;
+//!   [`Regressor`], with parameters checked through `linfa::ParamGuard`; they also implement
+//!   linfa's `Fit` (on a `linfa::DatasetBase`, see [`SampleSet::to_linfa`]) and
+//!   `PredictInplace`, and validate themselves when loaded from a file;
 //! - [`predictor`]: a trained, JSON-persisted model with its P_ref ([`Predictor`]);
 //! - [`eval`] and [`tune`]: Table 5, Fig. 20-21 and time-ordered cross-validation;
 //! - [`scenario`]: true vs predicted PLF for chosen hours of one day (§4.5).

@@ -1,7 +1,7 @@
 //! Gradient-boosted decision trees, eq. (15): `ŷ(x) = b + Σ_m α·DT_m(x)`.
 //!
 //! The baseline `b` is the mean training PLF. Each round fits a shallow
-//! [`RegressionTree`](super::RegressionTree) to the current residuals (squared loss, so the
+//! [`RegressionTree`] to the current residuals (squared loss, so the
 //! leaf value is the mean residual) and adds it scaled by the learning rate α. Optionally each
 //! tree sees a seeded random fraction of the rows (`subsample < 1`, stochastic boosting);
 //! the default uses all rows and is fully deterministic either way.
