@@ -13,7 +13,7 @@ use crate::clean::CleaningParams;
 use crate::data::Dataset;
 use crate::error::{PersistError, PlfError};
 use crate::features::{feature_row, DayConditions, FeatureRow, PlfScale, Prepared};
-use crate::models::field_error;
+use crate::models::{field_error, path_error};
 use crate::models::{AnyModel, ModelKind, ModelParams, Regressor};
 
 /// Version of the saved-model JSON format this build writes and reads.
@@ -148,10 +148,7 @@ impl Predictor {
             .ok_or_else(|| field_error("model".into(), "missing: expected the fitted model"))?;
         let model = AnyModel::from_json_value(model, "model.")?;
         let h: PredictorHeader =
-            serde_path_to_error::deserialize(value).map_err(|e| PersistError::Field {
-                path: e.path().to_string(),
-                source: e.into_inner(),
-            })?;
+            serde_path_to_error::deserialize(value).map_err(|e| path_error("", e))?;
         Ok(Self {
             format_version: h.format_version,
             line: h.line,

@@ -285,6 +285,18 @@ fn an_unknown_kind_or_a_bad_header_field_names_the_field() {
     let mut v = saved(ModelKind::Tree);
     v.as_object_mut().unwrap().remove("model");
     assert_eq!(bad_field(&v), "model");
+    // A missing field is named by the object that lacks it.
+    let mut v = saved(ModelKind::Gbdt);
+    v["model"].as_object_mut().unwrap().remove("baseline");
+    assert_eq!(bad_field(&v), "model");
+    let mut v = saved(ModelKind::Gbdt);
+    v.as_object_mut().unwrap().remove("line");
+    match Predictor::from_json(&v.to_string()) {
+        Err(e @ PersistError::Field { .. }) => {
+            assert!(e.to_string().contains("missing field `line`"), "{e}")
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]

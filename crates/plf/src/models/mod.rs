@@ -140,18 +140,7 @@ impl AnyModel {
             R: DeserializeOwned,
             M: TryFrom<R, Error = InvalidModel>,
         {
-            let raw: R = serde_path_to_error::deserialize(value).map_err(|e| {
-                let path = e.path().to_string();
-                let path = if path == "." {
-                    at.trim_end_matches('.').to_owned()
-                } else {
-                    format!("{at}{path}")
-                };
-                PersistError::Field {
-                    path,
-                    source: e.into_inner(),
-                }
-            })?;
+            let raw: R = serde_path_to_error::deserialize(value).map_err(|e| path_error(at, e))?;
             M::try_from(raw).map_err(|source| PersistError::InvalidModel { kind, source })
         }
         Ok(match kind.as_str() {
@@ -166,6 +155,25 @@ impl AnyModel {
                 ))
             }
         })
+    }
+}
+
+/// A [`PersistError::Field`] from a serde_path_to_error error, its path prefixed with `at`. An
+/// error of the object itself (a missing field) is named by the object's path, or
+/// `(top level)`.
+pub(crate) fn path_error(
+    at: &str,
+    e: serde_path_to_error::Error<serde_json::Error>,
+) -> PersistError {
+    let inner = e.path().to_string();
+    let path = match (inner.as_str(), at.trim_end_matches('.')) {
+        (".", "") => "(top level)".to_owned(),
+        (".", object) => object.to_owned(),
+        (p, _) => format!("{at}{p}"),
+    };
+    PersistError::Field {
+        path,
+        source: e.into_inner(),
     }
 }
 
