@@ -1,7 +1,7 @@
 //! Gradient-boosted decision trees, eq. (15): `ŷ(x) = b + Σ_m α·DT_m(x)`.
 //!
 //! The baseline `b` is the mean training PLF. Each round fits a shallow
-//! [`RegressionTree`](super::RegressionTree) to the current residuals (squared loss, so the
+//! [`RegressionTree`] to the current residuals (squared loss, so the
 //! leaf value is the mean residual) and adds it scaled by the learning rate α. Optionally each
 //! tree sees a seeded random fraction of the rows (`subsample < 1`, stochastic boosting);
 //! the default uses all rows and is fully deterministic either way.
@@ -9,13 +9,14 @@
 //! Feature importance is the total SSE reduction of each feature's splits over all trees,
 //! normalised to sum 1.
 
+use ref_cast::{ref_cast_custom, RefCastCustom};
 use serde::{Deserialize, Serialize};
 
-use super::tree::{grow, normalise, presort, RegressionTree, TreeParams};
+use super::tree::{grow, normalise, presort, RawTree, RegressionTree, TreeParams};
 use super::{check_training_set, Fit, Regressor};
-use crate::error::{ModelError, ParamError};
+use crate::error::{InvalidModel, ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
-use crate::rng::SplitMix64;
+use crate::rng::{seeded, shuffle};
 
 /// GBDT parameters (defaults chosen by time-ordered CV inside the training range; see README).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -51,13 +52,21 @@ impl Default for GbdtParams {
     }
 }
 
-/// Checked [`GbdtParams`].
-#[derive(Debug, Clone, PartialEq)]
+/// Checked [`GbdtParams`]: the same struct, known to be valid. Made by `GbdtParams::check()` or
+/// [`linfa::ParamGuard`] (`check_ref` views the parameters in place, hence `repr(transparent)`).
+#[derive(Debug, Clone, PartialEq, RefCastCustom)]
+#[repr(transparent)]
 pub struct ValidGbdtParams(GbdtParams);
 
 impl GbdtParams {
-    /// Validates the parameters.
+    /// Validates the parameters (the same rules as [`linfa::ParamGuard::check_ref`]).
     pub fn check(&self) -> Result<ValidGbdtParams, ParamError> {
+        self.validate()?;
+        Ok(ValidGbdtParams(self.clone()))
+    }
+
+    /// The validation rules.
+    pub(crate) fn validate(&self) -> Result<(), ParamError> {
         if self.n_trees == 0 || self.n_trees > 100_000 {
             return Err(ParamError::new("n_trees", self.n_trees, "1..=100000"));
         }
@@ -75,8 +84,7 @@ impl GbdtParams {
                 "a fraction in (0, 1]",
             ));
         }
-        self.tree_params().check()?;
-        Ok(ValidGbdtParams(self.clone()))
+        self.tree_params().validate()
     }
 
     fn tree_params(&self) -> TreeParams {
@@ -89,14 +97,22 @@ impl GbdtParams {
 }
 
 impl ValidGbdtParams {
+    #[ref_cast_custom]
+    pub(crate) fn from_checked_ref(params: &GbdtParams) -> &Self;
+
+    pub(crate) fn from_checked(params: GbdtParams) -> Self {
+        Self(params)
+    }
+
     /// The checked parameters.
     pub fn params(&self) -> &GbdtParams {
         &self.0
     }
 }
 
-/// A fitted GBDT ensemble.
+/// A fitted GBDT ensemble. Deserialising one validates it ([`Gbdt::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawGbdt")]
 pub struct Gbdt {
     /// Baseline b: mean training PLF.
     pub baseline: f64,
@@ -105,7 +121,52 @@ pub struct Gbdt {
     trees: Vec<RegressionTree>,
 }
 
+/// The serialised fields of a [`Gbdt`], not yet validated (nor are its trees).
+#[derive(Deserialize)]
+pub(crate) struct RawGbdt {
+    baseline: f64,
+    learning_rate: f64,
+    trees: Vec<RawTree>,
+}
+
+impl TryFrom<RawGbdt> for Gbdt {
+    type Error = InvalidModel;
+
+    fn try_from(raw: RawGbdt) -> Result<Self, InvalidModel> {
+        let m = Gbdt {
+            baseline: raw.baseline,
+            learning_rate: raw.learning_rate,
+            trees: raw.trees.into_iter().map(RawTree::into_unchecked).collect(),
+        };
+        m.validate()?;
+        Ok(m)
+    }
+}
+
 impl Gbdt {
+    /// Checks that prediction can use the ensemble: at least one tree, a finite baseline, a
+    /// learning rate in (0, 1] and every tree valid ([`RegressionTree::validate`]).
+    pub fn validate(&self) -> Result<(), InvalidModel> {
+        if self.trees.is_empty() {
+            return Err(InvalidModel::Empty {
+                path: "trees".into(),
+                expected: "at least one tree",
+            });
+        }
+        InvalidModel::check_finite(|| "baseline".into(), self.baseline)?;
+        if !(self.learning_rate > 0.0 && self.learning_rate <= 1.0) {
+            return Err(InvalidModel::out_of_range(
+                "learning_rate".into(),
+                self.learning_rate,
+                "a value in (0, 1]",
+            ));
+        }
+        for (t, tree) in self.trees.iter().enumerate() {
+            tree.validate_at(&format!("trees[{t}]."))?;
+        }
+        Ok(())
+    }
+
     /// The trees.
     pub fn trees(&self) -> &[RegressionTree] {
         &self.trees
@@ -159,7 +220,7 @@ impl Fit for ValidGbdtParams {
         let mut residual = vec![0.0; n];
         let sorted = presort(x);
         let n_bag = ((p.subsample * n as f64).round() as usize).clamp(1, n);
-        let mut rng = SplitMix64::new(p.seed);
+        let mut rng = seeded(p.seed);
         let mut in_bag = vec![true; n];
         let mut perm: Vec<usize> = (0..n).collect();
         let mut trees = Vec::with_capacity(p.n_trees);
@@ -168,7 +229,7 @@ impl Fit for ValidGbdtParams {
                 residual[i] = y[i] - f[i];
             }
             let lists = if n_bag < n {
-                rng.shuffle(&mut perm);
+                shuffle(&mut rng, &mut perm);
                 in_bag.iter_mut().for_each(|b| *b = false);
                 perm[..n_bag].iter().for_each(|&i| in_bag[i] = true);
                 std::array::from_fn(|k| {
@@ -339,5 +400,21 @@ mod tests {
         ] {
             assert!(bad.check().is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn validate_rejects_a_non_finite_baseline() {
+        let (x, y) = grid();
+        let p = GbdtParams {
+            n_trees: 2,
+            ..GbdtParams::default()
+        };
+        let mut m = p.check().unwrap().fit(&x, &y).unwrap();
+        m.validate().unwrap();
+        m.baseline = f64::NAN;
+        assert!(matches!(
+            m.validate(),
+            Err(InvalidModel::NonFinite { path, .. }) if path == "baseline"
+        ));
     }
 }

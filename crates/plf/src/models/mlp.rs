@@ -8,12 +8,13 @@
 //! (default) or plain SGD. Initialisation and the per-epoch shuffle come from a seeded
 //! generator, so a fit is deterministic.
 
+use ref_cast::{ref_cast_custom, RefCastCustom};
 use serde::{Deserialize, Serialize};
 
 use super::{check_training_set, Fit, Regressor};
-use crate::error::{ModelError, ParamError};
+use crate::error::{InvalidModel, ModelError, ParamError};
 use crate::features::{FeatureRow, N_FEATURES};
-use crate::rng::SplitMix64;
+use crate::rng::{normal, seeded, shuffle};
 
 /// Optimiser of the perceptron.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -58,14 +59,22 @@ impl Default for MlpParams {
     }
 }
 
-/// Checked [`MlpParams`].
-#[derive(Debug, Clone, PartialEq)]
+/// Checked [`MlpParams`]: the same struct, known to be valid. Made by `MlpParams::check()` or
+/// [`linfa::ParamGuard`] (`check_ref` views the parameters in place, hence `repr(transparent)`).
+#[derive(Debug, Clone, PartialEq, RefCastCustom)]
+#[repr(transparent)]
 pub struct ValidMlpParams(MlpParams);
 
 impl MlpParams {
-    /// Validates the parameters.
+    /// Validates the parameters (the same rules as [`linfa::ParamGuard::check_ref`]).
     pub fn check(&self) -> Result<ValidMlpParams, ParamError> {
-        if self.hidden.iter().any(|&h| h == 0 || h > 4096) {
+        self.validate()?;
+        Ok(ValidMlpParams(self.clone()))
+    }
+
+    /// The validation rules.
+    pub(crate) fn validate(&self) -> Result<(), ParamError> {
+        if self.hidden.iter().any(|&h| h == 0 || h > MAX_HIDDEN) {
             return Err(ParamError::new(
                 "hidden",
                 format!("{:?}", self.hidden),
@@ -88,19 +97,30 @@ impl MlpParams {
         if !(self.l2 >= 0.0 && self.l2.is_finite()) {
             return Err(ParamError::new("l2", self.l2, "a finite value >= 0"));
         }
-        Ok(ValidMlpParams(self.clone()))
+        Ok(())
     }
 }
 
 impl ValidMlpParams {
+    #[ref_cast_custom]
+    pub(crate) fn from_checked_ref(params: &MlpParams) -> &Self;
+
+    pub(crate) fn from_checked(params: MlpParams) -> Self {
+        Self(params)
+    }
+
     /// The checked parameters.
     pub fn params(&self) -> &MlpParams {
         &self.0
     }
 }
 
-/// A trained perceptron.
+/// Widest hidden layer the parameters accept (and a loaded model may have).
+const MAX_HIDDEN: usize = 4096;
+
+/// A trained perceptron. Deserialising one validates it ([`Mlp::validate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawMlp")]
 pub struct Mlp {
     /// Layer widths: [9, h1, h2, 1].
     sizes: Vec<usize>,
@@ -110,6 +130,103 @@ pub struct Mlp {
     x_std: [f64; N_FEATURES],
     y_mean: f64,
     y_std: f64,
+}
+
+/// The serialised fields of an [`Mlp`], not yet validated.
+#[derive(Deserialize)]
+pub(crate) struct RawMlp {
+    sizes: Vec<usize>,
+    theta: Vec<f64>,
+    x_mean: [f64; N_FEATURES],
+    x_std: [f64; N_FEATURES],
+    y_mean: f64,
+    y_std: f64,
+}
+
+impl TryFrom<RawMlp> for Mlp {
+    type Error = InvalidModel;
+
+    fn try_from(r: RawMlp) -> Result<Self, InvalidModel> {
+        let m = Mlp {
+            sizes: r.sizes,
+            theta: r.theta,
+            x_mean: r.x_mean,
+            x_std: r.x_std,
+            y_mean: r.y_mean,
+            y_std: r.y_std,
+        };
+        m.validate()?;
+        Ok(m)
+    }
+}
+
+impl Mlp {
+    /// Checks that prediction can use the network: layer sizes `[9, h1, h2, 1]` with hidden
+    /// widths in 1..=4096, a parameter vector of exactly the length those layers need, all
+    /// weights finite, finite input/target means and finite positive standard deviations.
+    pub fn validate(&self) -> Result<(), InvalidModel> {
+        let s = &self.sizes;
+        if s.len() != 4 {
+            return Err(InvalidModel::Shape {
+                path: "sizes".into(),
+                found: s.len(),
+                expected: 4,
+            });
+        }
+        if s[0] != N_FEATURES {
+            return Err(InvalidModel::out_of_range(
+                "sizes[0]".into(),
+                s[0],
+                format!("the input width {N_FEATURES} (one per feature)"),
+            ));
+        }
+        for (l, &h) in s.iter().enumerate().take(3).skip(1) {
+            if h == 0 || h > MAX_HIDDEN {
+                return Err(InvalidModel::out_of_range(
+                    format!("sizes[{l}]"),
+                    h,
+                    format!("a hidden width 1..={MAX_HIDDEN}"),
+                ));
+            }
+        }
+        if s[3] != 1 {
+            return Err(InvalidModel::out_of_range(
+                "sizes[3]".into(),
+                s[3],
+                "1 (one output)",
+            ));
+        }
+        let (_, expected) = layout(s);
+        if self.theta.len() != expected {
+            return Err(InvalidModel::LayerMismatch {
+                sizes: s.clone(),
+                found: self.theta.len(),
+                expected,
+            });
+        }
+        for (k, &v) in self.theta.iter().enumerate() {
+            InvalidModel::check_finite(|| format!("theta[{k}]"), v)?;
+        }
+        for f in 0..N_FEATURES {
+            InvalidModel::check_finite(|| format!("x_mean[{f}]"), self.x_mean[f])?;
+            check_std(format!("x_std[{f}]"), self.x_std[f])?;
+        }
+        InvalidModel::check_finite(|| "y_mean".into(), self.y_mean)?;
+        check_std("y_std".into(), self.y_std)
+    }
+}
+
+/// A standardisation divisor must be finite and positive.
+fn check_std(path: String, v: f64) -> Result<(), InvalidModel> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(InvalidModel::out_of_range(
+            path,
+            v,
+            "a finite standard deviation > 0",
+        ))
+    }
 }
 
 /// Offsets of each layer's weights and biases in `theta`.
@@ -198,7 +315,7 @@ impl Fit for ValidMlpParams {
         let sizes = vec![N_FEATURES, p.hidden[0], p.hidden[1], 1];
         let (lay, n_params) = layout(&sizes);
         let n_layers = sizes.len() - 1;
-        let mut rng = SplitMix64::new(p.seed);
+        let mut rng = seeded(p.seed);
         let mut theta = vec![0.0; n_params];
         for l in 0..n_layers {
             let (n_in, n_out) = (sizes[l], sizes[l + 1]);
@@ -207,7 +324,7 @@ impl Fit for ValidMlpParams {
             let sd = (gain / n_in as f64).sqrt();
             let (ow, _) = lay[l];
             for w in &mut theta[ow..ow + n_in * n_out] {
-                *w = sd * rng.normal();
+                *w = sd * normal(&mut rng);
             }
         }
         let mut grad = vec![0.0; n_params];
@@ -223,7 +340,7 @@ impl Fit for ValidMlpParams {
         let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
         let mut step = 0i32;
         for epoch in 0..p.epochs {
-            rng.shuffle(&mut order);
+            shuffle(&mut rng, &mut order);
             let mut loss = 0.0;
             for batch in order.chunks(p.batch_size) {
                 grad.iter_mut().for_each(|g| *g = 0.0);
@@ -308,16 +425,18 @@ impl Fit for ValidMlpParams {
 
 #[cfg(test)]
 mod tests {
+    use rand::Rng;
+
     use super::*;
 
     fn linear_data() -> (Vec<FeatureRow>, Vec<f64>) {
-        let mut rng = SplitMix64::new(3);
+        let mut rng = seeded(3);
         let mut x = Vec::new();
         let mut y = Vec::new();
         for _ in 0..400 {
             let mut r = [0.0; N_FEATURES];
             for v in r.iter_mut() {
-                *v = rng.uniform() * 10.0;
+                *v = rng.random::<f64>() * 10.0;
             }
             y.push(0.1 + 0.03 * r[0] - 0.02 * r[4] + 0.01 * r[8]);
             x.push(r);
@@ -383,5 +502,35 @@ mod tests {
             ..MlpParams::default()
         };
         assert_eq!(bad.check().unwrap_err().param, "learning_rate");
+    }
+
+    #[test]
+    fn validate_rejects_non_finite_weights_and_statistics() {
+        let (x, y) = linear_data();
+        let p = MlpParams {
+            hidden: [4, 3],
+            epochs: 1,
+            ..MlpParams::default()
+        };
+        let m = p.check().unwrap().fit(&x, &y).unwrap();
+        m.validate().unwrap();
+        let mut bad = m.clone();
+        bad.theta[5] = f64::NAN;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::NonFinite { path, .. }) if path == "theta[5]"
+        ));
+        let mut bad = m.clone();
+        bad.x_std[2] = f64::INFINITY;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::OutOfRange { path, .. }) if path == "x_std[2]"
+        ));
+        let mut bad = m;
+        bad.y_mean = f64::NEG_INFINITY;
+        assert!(matches!(
+            bad.validate(),
+            Err(InvalidModel::NonFinite { .. })
+        ));
     }
 }
