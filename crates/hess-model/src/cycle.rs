@@ -418,6 +418,7 @@ mod tests {
 
     #[test]
     fn the_generator_is_the_standard_splitmix64() {
+        use rand::RngCore;
         // First outputs of SplitMix64 seeded with 0 (Vigna's reference implementation), and
         // the 53-bit float of the first: the synthetic route depends on exactly this stream.
         let mut rng = SplitMix64::seed_from_u64(0);

@@ -47,7 +47,7 @@ fn the_bus_links_neither_the_solver_nor_the_learners() {
         crates.contains(&"ems-onboard"),
         "the bus must link the onboard controller:\n{tree}"
     );
-    for banned in ["ems-dp", "plf", "ems-sim", "ems-cloud", "axum"] {
+    for banned in ["ems-dp", "ems-plan", "plf", "ems-sim", "ems-cloud", "axum"] {
         assert!(
             !crates.contains(&banned),
             "ems-bus links `{banned}`:\n{tree}"
