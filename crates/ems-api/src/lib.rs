@@ -9,7 +9,7 @@
 //! `utoipa::ToSchema`, so the cloud can generate its OpenAPI document from the same
 //! definitions the bus compiles against.
 //!
-//! Conventions (SPEC.md): SI units, named in the fields (`_w`, `_s`, `_usd`);
+//! Conventions: SI units, named in the fields (`_w`, `_s`, `_usd`);
 //! SOC, SOH and PLF are fractions in [0, 1]; positive power means *discharging*
 //! the store. Times are RFC 3339 strings with an explicit offset.
 
@@ -115,7 +115,7 @@ pub struct PlanRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observed_plf: Option<f64>,
     /// Charge-sustaining target: the SOC_sc the trip started with, fraction inside
-    /// the DP grid. Plans bring SOC_sc back towards it by the trip's end (SPEC.md);
+    /// the DP grid. Plans bring SOC_sc back towards it by the trip's end;
     /// default the service's target ([`DEFAULT_SOC_SC_TARGET`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub soc_sc_target: Option<f64>,

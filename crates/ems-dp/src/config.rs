@@ -1,4 +1,4 @@
-//! Grid and solver settings (SPEC.md, "Dynamic programming").
+//! Grid and solver settings (paper §3.2.1; README "Conventions and defaults").
 
 use serde::{Deserialize, Serialize};
 
@@ -39,7 +39,7 @@ pub enum TerminalCondition {
     /// Price the end state at what it costs to bring SOC_sc back to the target
     /// at `power_w` from (or into) the battery while the bus stands, with the
     /// same cost model. This is exactly the settlement the strategies are
-    /// compared on (SPEC.md §4.5), so the DP minimises the settled cost.
+    /// compared on (§4.5), so the DP minimises the settled cost.
     Settlement { power_w: f64 },
     /// A linear penalty on the shortfall below the target, USD per unit SOC.
     Penalty { weight_usd_per_soc: f64 },

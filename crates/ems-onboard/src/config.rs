@@ -1,4 +1,4 @@
-//! The extracted control rule and the controller's configuration (SPEC "Rule extraction and
+//! The extracted control rule and the controller's configuration (paper §3.2.2-3.2.3, "Rule extraction and
 //! the onboard controller"), validated once in [`ControllerConfig::validate`].
 
 use std::fmt;
@@ -101,7 +101,7 @@ impl Default for SocGuards {
     }
 }
 
-/// Parameters of the onboard controller; defaults from SPEC.md (§3.2.3 of the paper).
+/// Parameters of the onboard controller; defaults from §3.2.3 of the paper.
 ///
 /// Check it with [`ControllerConfig::validate`] (done by [`crate::OnboardController::new`]);
 /// the pure functions [`crate::follow_reference`] and [`crate::pure_rule`] trust it.

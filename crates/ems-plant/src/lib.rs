@@ -21,7 +21,7 @@ pub struct PlantState {
 }
 
 impl PlantState {
-    /// Where every compared trip starts (SPEC §4.5): SOC_bat 0.60, SOC_sc 0.80.
+    /// Where every compared trip starts (§4.5): SOC_bat 0.60, SOC_sc 0.80.
     pub const TRIP_START: PlantState = PlantState {
         soc_bat: hess_model::TRIP_START_SOC_BAT,
         soc_sc: hess_model::TRIP_START_SOC_SC,
@@ -293,7 +293,7 @@ impl Plant {
 
 /// Cost of bringing the supercapacitor from the plant's SOC back to `target`
 /// at `power_w` (W) from (or into) the battery while the bus stands, priced
-/// with the same cost model (SPEC.md §4.5 "settled" cost). The plant itself is
+/// with the same cost model (the "settled" cost of §4.5). The plant itself is
 /// not changed.
 pub fn settle(plant: &Plant, target: f64, power_w: f64) -> StageCost {
     let mut p = plant.clone();

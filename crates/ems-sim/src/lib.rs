@@ -1,5 +1,5 @@
 //! Closed-loop simulation of a bus trip under the energy management strategies
-//! the paper compares (§4.1, §4.2, §4.5, SPEC.md "The comparison of §4.5").
+//! the paper compares (§4.1, §4.2, §4.5; README "How the strategies are compared").
 //!
 //! A [`Plant`] integrates the *actual* battery and supercapacitor states with
 //! the full, SOC-dependent models, while a strategy decides the split each

@@ -58,7 +58,8 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// A trip on `cycle` with SPEC.md's start state ([`PlantState::TRIP_START`]) and a new battery.
+    /// A trip on `cycle` from the comparison's start state ([`PlantState::TRIP_START`]) with a
+    /// new battery.
     pub fn new(cycle: DriveCycle, true_plf: f64, predicted_plf: f64) -> Self {
         Self {
             cycle,
@@ -98,7 +99,7 @@ impl Scenario {
     }
 }
 
-/// Settings of a simulation; defaults from SPEC.md.
+/// Settings of a simulation; defaults are the paper's (README, "Conventions and defaults").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {

@@ -25,7 +25,7 @@ pub enum CycleError {
 pub const MAX_CYCLE_SAMPLES: usize = 1_000_000;
 
 /// A speed profile sampled at a fixed step. Speed `v[k]` holds over `[k, k+1)`;
-/// N speeds give N−1 steps (SPEC.md).
+/// N speeds give N−1 steps.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DriveCycle {
     name: String,

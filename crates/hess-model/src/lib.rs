@@ -6,7 +6,7 @@
 //! supercapacitor (eq. 8-11) packs, the battery's capacity fade (eq. 6-7) and
 //! the operating cost of one time step (eq. 16, 28-29).
 //!
-//! Conventions (SPEC.md): SI units inside (W, A, V, s, kg, m/s, F, Ω; Ah for
+//! Conventions: SI units inside (W, A, V, s, kg, m/s, F, Ω; Ah for
 //! capacities; USD for money); SOC values are fractions in [0, 1]; positive
 //! power and current mean *discharging* the store.
 
@@ -31,7 +31,7 @@ pub use params::{
 pub use supercap::SupercapPack;
 pub use vehicle::Vehicle;
 
-/// Battery SOC every compared trip starts at (SPEC "The comparison of §4.5"), fraction.
+/// Battery SOC every compared trip starts at (the comparison of §4.5), fraction.
 pub const TRIP_START_SOC_BAT: f64 = 0.60;
 
 /// Supercapacitor SOC every compared trip starts at, and the default charge-sustaining target

@@ -1,4 +1,5 @@
-//! Parameter sets with the defaults of SPEC.md (paper Tables 1-3).
+//! Parameter sets with the paper's defaults (Tables 1-3; where the paper leaves a value
+//! open, the choice is documented on the field and in the README).
 //!
 //! Every number the physics uses lives here, in plain serde structs with the
 //! unit in each field name, so a user can change a bus without touching code.

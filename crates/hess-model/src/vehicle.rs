@@ -35,7 +35,7 @@ impl Vehicle {
     ///
     /// `v0_mps`, `v1_mps`: speeds at the start and end of the step; `grade_rad`:
     /// road slope; `dt_s`: step length. Uses the mean speed and the mean
-    /// acceleration over the step (SPEC.md, "Conventions").
+    /// acceleration over the step.
     pub fn wheel_power_w(
         &self,
         v0_mps: f64,

@@ -1,6 +1,6 @@
 //! Cleaning: drop outage days before training, and say which and why.
 //!
-//! A day is dropped when (SPEC.md, "Passenger load factor"):
+//! A day is dropped when:
 //! - it has no row at all although it lies between the first and last date of the data;
 //! - any service hour (default 06..=21) has no row;
 //! - its total over the service hours is below a fraction (default 20 %) of the median
@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 use crate::data::Boardings;
 use crate::error::ParamError;
 
-/// Cleaning parameters (defaults from SPEC.md).
+/// Cleaning parameters (defaults: outage days below 20 % of the median total, service
+/// hours 06-21).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CleaningParams {

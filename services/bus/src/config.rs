@@ -8,8 +8,8 @@ use crate::client::RetryPolicy;
 use crate::plant::PlantState;
 use crate::traffic::TrafficParams;
 
-/// Everything one bus trip needs besides the route and the cloud. Defaults
-/// from SPEC.md (start at SOC_bat 0.60, SOC_sc 0.80, new battery; re-plan
+/// Everything one bus trip needs besides the route and the cloud. Defaults:
+/// start at SOC_bat 0.60, SOC_sc 0.80, new battery; re-plan
 /// every 60 s; settle at 20 kW).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -32,7 +32,8 @@ pub struct BusConfig {
     /// State of the stores at the start of the trip.
     pub start: PlantState,
     /// Charge-sustaining SOC_sc target the cloud plans towards and the trip is
-    /// settled to; `None`: the trip's start SOC_sc (SPEC.md).
+    /// settled to; `None`: the trip's start SOC_sc (a fixed target: a receding plan
+    /// aimed at the SOC of the moment would drift down).
     pub soc_sc_target: Option<f64>,
     /// Battery state of health (fraction; 1 = new).
     pub soh: f64,
@@ -56,7 +57,7 @@ pub struct BusConfig {
     pub traffic: TrafficParams,
     /// Onboard guards and default rule.
     pub controller: ControllerConfig,
-    /// Power of the post-trip SC settlement, W (SPEC.md §4.5).
+    /// Power of the post-trip SC settlement, W (20 kW: the settled cost of §4.5).
     pub settle_power_w: f64,
 }
 

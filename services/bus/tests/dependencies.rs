@@ -1,6 +1,6 @@
 //! The vehicle binary stays light: it must not link the DP solver (`ems-dp`),
-//! the PLF learners (`plf`) or a server framework (`axum`) — STYLE.md,
-//! "the vehicle binary linking ems-dp or plf" is a never.
+//! the planning pipeline (`ems-plan`), the PLF learners (`plf`) or a server framework
+//! (`axum`): it runs on a vehicle control unit (README, Architecture).
 
 use std::process::Command;
 

@@ -44,7 +44,8 @@ impl PlfKind {
     }
 }
 
-/// Everything the service needs to start. Defaults come from SPEC.md.
+/// Everything the service needs to start. Planning defaults are the paper's (README,
+/// "Conventions and defaults").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
