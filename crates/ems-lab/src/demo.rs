@@ -192,6 +192,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 soh_choices: vec![1.0],
                 ..Default::default()
             },
+            // Logical time: each poll is answered before its bus moves on, so the demo's
+            // figures do not depend on how busy the machine is (a real bus never waits).
+            bus: ems_bus::BusConfig {
+                wait_for_plans: true,
+                ..Default::default()
+            },
             progress: !args.json,
             ..Default::default()
         };

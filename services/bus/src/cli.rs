@@ -129,6 +129,11 @@ pub struct RunArgs {
     /// Deadline of one plan request, wall milliseconds.
     #[arg(long, value_name = "MS", default_value_t = 2_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub request_timeout_ms: u64,
+    /// Logical time: at each poll the trip waits until the cloud answered or the poll was given
+    /// up (simulated time stops meanwhile), so the figures do not depend on the machine's load.
+    /// A real bus never waits; a load test measures real time: leave it off there.
+    #[arg(long)]
+    pub logical_time: bool,
 }
 
 /// `ems-bus fleet`.
@@ -164,6 +169,11 @@ pub struct FleetArgs {
     /// Answer `GET /healthz` on this address while the fleet runs (for container health checks).
     #[arg(long, value_name = "ADDR:PORT", env = "EMS_HEALTH_BIND")]
     pub health_bind: Option<std::net::SocketAddr>,
+    /// Logical time: at each poll the trip waits until the cloud answered or the poll was given
+    /// up (simulated time stops meanwhile), so the figures do not depend on the machine's load.
+    /// A real bus never waits; a load test measures real time: leave it off there.
+    #[arg(long)]
+    pub logical_time: bool,
 }
 
 impl RunArgs {
@@ -188,6 +198,7 @@ impl RunArgs {
             max_duration_s: self.duration,
             poll_period_s: self.poll_period_s,
             request_timeout_ms: self.request_timeout_ms,
+            wait_for_plans: self.logical_time,
             traffic: if self.no_traffic {
                 TrafficParams::none()
             } else {
@@ -218,6 +229,7 @@ impl FleetArgs {
             ..FleetConfig::default()
         };
         cfg.bus.request_timeout_ms = self.request_timeout_ms;
+        cfg.bus.wait_for_plans = self.logical_time;
         if self.no_traffic {
             cfg.bus.traffic = TrafficParams::none();
         }
