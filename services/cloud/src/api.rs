@@ -255,15 +255,7 @@ pub async fn put_route(
     headers: HeaderMap,
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> AppResult<Json<RouteSummary>> {
-    let body = body.map_err(|r| {
-        let status = r.status();
-        let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
-            "body_too_large"
-        } else {
-            "bad_body"
-        };
-        ApiError::bad_body(status, code, r.body_text(), None)
-    })?;
+    let body = body.map_err(ApiError::from_bytes_rejection)?;
     if !valid_route_id(&id) {
         return Err(ApiError::invalid(
             "id",

@@ -3,6 +3,7 @@
 //! answers instead of axum's plain-text ones.
 
 use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -132,6 +133,17 @@ impl ApiError {
         }
     }
 
+    /// A body that could not be read: 413 beyond the body limit, else 400.
+    pub fn from_bytes_rejection(r: BytesRejection) -> Self {
+        let status = r.status();
+        let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
+            "body_too_large"
+        } else {
+            "bad_body"
+        };
+        Self::bad_body(status, code, r.body_text(), None)
+    }
+
     /// A JSON body that does not deserialise: syntax errors 400, type and missing-field
     /// errors 422 naming the field (its path, e.g. `times[1]`, from `serde_path_to_error`).
     pub fn from_json_error(e: serde_path_to_error::Error<serde_json::Error>) -> Self {
@@ -223,15 +235,9 @@ where
                 None,
             ));
         }
-        let body = Bytes::from_request(req, state).await.map_err(|r| {
-            let status = r.status();
-            let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
-                "body_too_large"
-            } else {
-                "bad_body"
-            };
-            ApiError::bad_body(status, code, r.body_text(), None)
-        })?;
+        let body = Bytes::from_request(req, state)
+            .await
+            .map_err(ApiError::from_bytes_rejection)?;
         parse_json(&body).map(ApiJson)
     }
 }
