@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 
 pub use log::{RejectedPlans, TripLog};
 pub use probe::TripProbe;
-pub use replay::{NoError, Recorder, Recording, Replay};
+pub use replay::{Recorder, Recording, Replay};
 
 /// Where plans come from.
 pub trait PlanSource {

@@ -79,18 +79,14 @@ impl Replay {
     }
 }
 
-/// A replay cannot fail.
-#[derive(Debug, thiserror::Error)]
-#[error("unreachable")]
-pub enum NoError {}
-
 impl PlanSource for Replay {
-    type Error = NoError;
+    /// A replay cannot fail.
+    type Error = std::convert::Infallible;
 
     fn request(
         &mut self,
         _request: &PlanRequest,
-    ) -> impl std::future::Future<Output = Result<(), NoError>> + Send {
+    ) -> impl std::future::Future<Output = Result<(), Self::Error>> + Send {
         std::future::ready(Ok(()))
     }
 

@@ -104,18 +104,14 @@ impl Drop for HttpPlanSource {
     }
 }
 
-/// The source never fails for good: a cloud that is slow or gone is counted, not fatal.
-#[derive(Debug, thiserror::Error)]
-#[error("unreachable")]
-pub enum Never {}
-
 impl PlanSource for HttpPlanSource {
-    type Error = Never;
+    /// The source never fails for good: a cloud that is slow or gone is counted, not fatal.
+    type Error = std::convert::Infallible;
 
     fn request(
         &mut self,
         request: &PlanRequest,
-    ) -> impl std::future::Future<Output = Result<(), Never>> + Send {
+    ) -> impl std::future::Future<Output = Result<(), Self::Error>> + Send {
         self.next_seq += 1;
         let want = self.next_seq;
         self.polls.send_replace(Some(Poll {
