@@ -67,6 +67,87 @@ impl Default for DpConfig {
     }
 }
 
+/// Which backward-pass kernel computes the minimum over the controls.
+///
+/// Every kernel gives the same value table, bit for bit: they evaluate the
+/// same cost expression, in the same order, and differ only in *which*
+/// controls they must evaluate to know the minimum. The choice is a speed
+/// setting, never a change of results, so it is not part of [`DpConfig`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kernel {
+    /// Every feasible control of every state: the reference, and the fallback.
+    Exhaustive,
+    /// A window of controls around the neighbouring state's best control, and a
+    /// convexity certificate that nothing outside it is better (a side is
+    /// scanned in full when the certificate fails). Portable scalar code.
+    Certified,
+    /// [`Kernel::Certified`] with a 16-control AVX-512 window. Solving with it
+    /// on a CPU without AVX-512F is an error ([`DpError::BadConfig`]).
+    CertifiedAvx512,
+    /// The fastest kernel this CPU runs: [`Kernel::CertifiedAvx512`] where
+    /// AVX-512F is detected at run time, else [`Kernel::Certified`].
+    #[default]
+    Auto,
+}
+
+impl Kernel {
+    /// Every kernel this CPU can run, the reference first ([`Kernel::Auto`]
+    /// is not listed: it is one of the others).
+    pub fn available() -> Vec<Kernel> {
+        let mut v = vec![Kernel::Exhaustive, Kernel::Certified];
+        if crate::kernel::avx512_detected() {
+            v.push(Kernel::CertifiedAvx512);
+        }
+        v
+    }
+
+    /// The kernel [`Kernel::Auto`] stands for on this CPU (others: themselves).
+    pub fn resolve(self) -> Kernel {
+        match self {
+            Kernel::Auto if crate::kernel::avx512_detected() => Kernel::CertifiedAvx512,
+            Kernel::Auto => Kernel::Certified,
+            k => k,
+        }
+    }
+
+    /// Short stable name: `exhaustive`, `certified`, `certified-avx512`
+    /// (`Auto` is named after what it resolves to).
+    pub fn name(self) -> &'static str {
+        match self.resolve() {
+            Kernel::Exhaustive => "exhaustive",
+            Kernel::Certified => "certified",
+            _ => "certified-avx512",
+        }
+    }
+}
+
+/// How one solve uses threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Parallelism {
+    /// The whole solve on the calling thread. The default: a service that runs
+    /// many solves at once (one per rayon worker) gets the most solves per
+    /// second this way, because no step waits for other threads.
+    #[default]
+    Serial,
+    /// Each step's states split into contiguous blocks on the current rayon
+    /// pool (run inside `ThreadPool::install` to choose it). Lowers the latency
+    /// of a *single* solve on an otherwise idle machine; costs throughput when
+    /// several solves already keep the cores busy (a fork-join per step).
+    States,
+}
+
+/// How to run a solve: speed settings that never change the result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolveOptions {
+    /// Backward-pass kernel.
+    pub kernel: Kernel,
+    /// Threads of one solve.
+    pub parallelism: Parallelism,
+}
+
 /// Why a plan could not be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DpError {

@@ -117,11 +117,11 @@ impl ValueTable {
         bhi: usize,
         next: &[f64],
     ) -> (usize, usize) {
-        let ns = self.soc_grid.len();
-        let nc = self.p_sc_grid.len();
-        let pos = (x - self.soc_grid[0]) / self.grid_step();
+        let ns = self.soc_grid().len();
+        let nc = self.p_sc_grid().len();
+        let pos = (x - self.soc_grid()[0]) / self.grid_step();
         let i = (pos.floor().max(0.0) as usize).min(ns - 2);
-        let st = &self.sc_table;
+        let st = &self.setup.sc;
         match (
             st.argmin(i, nc, bat_cost, blo, bhi, next),
             st.argmin(i + 1, nc, bat_cost, blo, bhi, next),
@@ -149,7 +149,8 @@ impl ValueTable {
                 reason: format!("{start_step} is not before the profile's end ({n} steps)"),
             });
         }
-        let (x_lo, x_hi) = (self.soc_grid[0], self.soc_grid[self.soc_grid.len() - 1]);
+        let grid = self.soc_grid();
+        let (x_lo, x_hi) = (grid[0], grid[grid.len() - 1]);
         if !(soc_sc.is_finite() && soc_sc >= x_lo && soc_sc <= x_hi) {
             return Err(DpError::BadInput {
                 field: "soc_sc",
@@ -164,9 +165,10 @@ impl ValueTable {
                     p_demand_w: self.p_demand_w[start_step],
                 })?;
         let end = start_step.saturating_add(max_steps).min(n);
-        let sc = &self.model.supercap;
+        let model = &self.setup.model;
+        let sc = &model.supercap;
         let dt = self.config.dt_s;
-        let window = self.model.sc_soft_window();
+        let window = model.sc_soft_window();
         let dx = self.grid_step();
         let mut plan = Plan {
             start_step,
@@ -182,7 +184,7 @@ impl ValueTable {
         let mut soc_bat = self.soc_bat;
         for k in start_step..end {
             let p_dem = self.p_demand_w[k];
-            let (bat_cost, bat_current, blo, bhi) = self.battery_step(k);
+            let (bat_cost, blo, bhi) = self.battery_step(k);
             let next = self.row(k + 1);
             let (jlo, jhi) = if search == Search::Full {
                 (blo, bhi)
@@ -191,7 +193,7 @@ impl ValueTable {
             };
             let mut best: Option<(f64, usize, f64, f64)> = None;
             for (j, (&p_sc, &b)) in self
-                .p_sc_grid
+                .p_sc_grid()
                 .iter()
                 .zip(bat_cost)
                 .enumerate()
@@ -206,8 +208,8 @@ impl ValueTable {
                     continue;
                 };
                 let c = b
-                    + self.model.cost.loss_usd(i_sc, sc.resistance_ohm(), dt)
-                    + self.model.cost.sc_penalty_usd(xn, window)
+                    + model.cost.loss_usd(i_sc, sc.resistance_ohm(), dt)
+                    + model.cost.sc_penalty_usd(xn, window)
                     + v;
                 if c < best.map_or(f64::INFINITY, |b| b.0) {
                     best = Some((c, j, i_sc, xn));
@@ -218,22 +220,21 @@ impl ValueTable {
                 soc_sc: x,
                 p_demand_w: p_dem,
             })?;
-            let p_sc = self.p_sc_grid[j];
+            let p_sc = self.p_sc_grid()[j];
             let p_bat = p_dem - p_sc;
-            let i_bat = bat_current[j];
+            // The same expression the battery side priced this control with
+            // (it was feasible there, so this succeeds).
+            let i_bat = self.battery.current_a(p_bat).unwrap_or(f64::NAN);
             let r_bat = self.battery.resistance_for(p_bat);
-            let soc_bat_next = self.model.battery.next_soc(soc_bat, i_bat, dt);
+            let soc_bat_next = model.battery.next_soc(soc_bat, i_bat, dt);
             let cost = StageCost {
-                aging_usd: self.model.cost.aging_usd(i_bat, self.age_factor, dt),
-                electric_usd: self.model.cost.loss_usd(i_bat, r_bat, dt)
-                    + self.model.cost.loss_usd(i_sc, sc.resistance_ohm(), dt),
+                aging_usd: model.cost.aging_usd(i_bat, self.age_factor, dt),
+                electric_usd: model.cost.loss_usd(i_bat, r_bat, dt)
+                    + model.cost.loss_usd(i_sc, sc.resistance_ohm(), dt),
                 // The backward pass priced the battery window at the held SOC;
                 // the roll-out reports the window on the integrated SOC.
-                penalty_usd: self.model.cost.sc_penalty_usd(xn, window)
-                    + self
-                        .model
-                        .cost
-                        .bat_penalty_usd(soc_bat_next, self.model.bat_window()),
+                penalty_usd: model.cost.sc_penalty_usd(xn, window)
+                    + model.cost.bat_penalty_usd(soc_bat_next, model.bat_window()),
             };
             plan.cost += cost;
             plan.steps.push(PlanStep {
