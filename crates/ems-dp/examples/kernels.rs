@@ -7,8 +7,22 @@ use std::time::Instant;
 use ems_dp::{solve_with, DpConfig, DpGrid, DpProblem, DpSetup, Kernel, SolveOptions};
 use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
 
+/// CPU time of this thread, ms (Linux: /proc/thread-self/schedstat), so that
+/// time the machine gave to other processes is not counted; wall time elsewhere.
+fn cpu_ms() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(s.split_whitespace().next()?.parse::<f64>().ok()? / 1e6)
+}
+
+fn now_ms(t0: Instant) -> f64 {
+    cpu_ms().unwrap_or_else(|| t0.elapsed().as_secs_f64() * 1e3)
+}
+
 fn main() {
-    let rounds: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(9);
+    let rounds: usize = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(9);
     let model = BusModel::default();
     let cycle = DriveCycle::synthetic(&SyntheticCycleParams {
         duration_s: 1200.0,
@@ -48,16 +62,24 @@ fn main() {
                     ..Default::default()
                 };
                 let t0 = Instant::now();
+                let c0 = now_ms(t0);
                 let t = setup.solve(&p, &cfg, &opts).expect("solve");
-                ms[k].push(t0.elapsed().as_secs_f64() * 1e3);
+                ms[k].push(now_ms(t0) - c0);
                 std::hint::black_box(t);
             }
         }
         println!("{ns} x 201 x {}: setup {setup_ms:.1} ms", demand.len());
         for (k, v) in kernels.iter().zip(&mut ms) {
             v.sort_by(f64::total_cmp);
-            let t = solve_with(&p, &cfg, &SolveOptions { kernel: *k, ..Default::default() })
-                .expect("solve");
+            let t = solve_with(
+                &p,
+                &cfg,
+                &SolveOptions {
+                    kernel: *k,
+                    ..Default::default()
+                },
+            )
+            .expect("solve");
             let s = t.stats();
             println!(
                 "  {:<18} median {:7.2} ms  min {:7.2} ms  full-scan share {:.4}  states scanned {:.4}  evals {}  rows {}",

@@ -60,8 +60,7 @@ impl ScTable {
     }
 
     fn bytes(&self) -> usize {
-        (self.lo.len() + self.hi.len() + self.idx.len()) * 4
-            + (self.w.len() + self.cost.len()) * 8
+        (self.lo.len() + self.hi.len() + self.idx.len()) * 4 + (self.w.len() + self.cost.len()) * 8
     }
 }
 
@@ -429,8 +428,8 @@ fn build_cert(model: &BusModel, st: &ScTable, soc_grid: &[f64], nc: usize, dx: f
         // An 8-lane half of the AVX-512 window reads the next values of its
         // lanes from two contiguous 8-value loads starting at the half's
         // smallest index: every lane's m and m+1 must lie within those 16.
-        c.ok16[i] = hi >= lo + 16
-            && (lo..=hi - 8).all(|j| st.idx[row + j] + 1 - st.idx[row + j + 7] < 16);
+        c.ok16[i] =
+            hi >= lo + 16 && (lo..=hi - 8).all(|j| st.idx[row + j] + 1 - st.idx[row + j + 7] < 16);
         maxspan = maxspan.max((st.idx[row + lo] - st.idx[row + hi - 1]) as usize + 2);
     }
     while (1usize << c.levels) <= maxspan {

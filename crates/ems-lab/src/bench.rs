@@ -3,7 +3,9 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use ems_dp::{solve, DpConfig, DpGrid, DpProblem};
+use ems_dp::{
+    solve, DpConfig, DpGrid, DpProblem, DpSetup, Kernel, Parallelism, SolveOptions, ValueTable,
+};
 use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
 use serde::Serialize;
 
@@ -21,14 +23,43 @@ pub struct BenchArgs {
     steps: u64,
 }
 
+/// One (kernel, grid, threading) case of the backward pass.
 #[derive(Serialize)]
 struct Case {
+    /// `exhaustive`, `certified` or `certified-avx512`.
+    kernel: &'static str,
     steps: usize,
     states: usize,
     controls: usize,
     threads: usize,
+    /// `serial`: one solve on one thread. `side_by_side`: `threads` serial
+    /// solves at once on a pool of `threads` (what the cloud does); the times
+    /// are per solve, `solves_per_s` the pool's throughput. `parallel_states`:
+    /// one solve whose steps are split over the pool (`Parallelism::States`).
+    mode: &'static str,
     median_ms: f64,
     min_ms: f64,
+    solves_per_s: f64,
+    /// Largest |difference| of the table from the exhaustive one (must be 0).
+    max_value_diff: f64,
+    /// Share of window sides whose certificate failed (scanned in full).
+    full_scan_share: f64,
+    /// Share of the exhaustive kernel's cost evaluations this kernel made.
+    evaluations_share: f64,
+}
+
+/// What a solve builds once per (model, grid, dt) and what one table holds.
+#[derive(Serialize)]
+struct SetupCase {
+    states: usize,
+    controls: usize,
+    /// Building the `DpSetup` (grids, supercapacitor table, certificate data), ms.
+    setup_ms: f64,
+    setup_bytes: usize,
+    /// `ValueTable::memory_bytes` of the bench route's table.
+    table_bytes: usize,
+    /// Distinct demands of the route (battery sides computed and stored).
+    battery_rows: usize,
 }
 
 /// A forward roll-out of the default table: what one cached cloud plan costs.
@@ -53,6 +84,7 @@ struct PlanningCase {
 #[derive(Serialize)]
 struct Report {
     dp: Vec<Case>,
+    setup: Vec<SetupCase>,
     rollout: RolloutCase,
     planning: PlanningCase,
     machine: Machine,
@@ -76,6 +108,86 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
+/// How the solves of one case use the pool.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    Serial,
+    SideBySide,
+    ParallelStates,
+}
+
+impl Mode {
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Serial => "serial",
+            Mode::SideBySide => "side_by_side",
+            Mode::ParallelStates => "parallel_states",
+        }
+    }
+}
+
+fn options(kernel: Kernel) -> SolveOptions {
+    SolveOptions {
+        kernel,
+        parallelism: Parallelism::Serial,
+    }
+}
+
+/// Runs one round of a case on the current pool: the time of each solve, ms,
+/// and the wall time of the round, s.
+fn time_solves(
+    setup: &std::sync::Arc<DpSetup>,
+    problem: &DpProblem<'_>,
+    cfg: &DpConfig,
+    kernel: Kernel,
+    mode: Mode,
+) -> Result<(Vec<f64>, f64)> {
+    let timed = |opts: SolveOptions| -> Result<f64> {
+        let t0 = Instant::now();
+        let t = setup.solve(problem, cfg, &opts)?;
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        drop(t);
+        Ok(ms)
+    };
+    let t0 = Instant::now();
+    let times = match mode {
+        Mode::Serial => vec![timed(options(kernel))?],
+        Mode::ParallelStates => vec![timed(SolveOptions {
+            kernel,
+            parallelism: Parallelism::States,
+        })?],
+        Mode::SideBySide => {
+            // One serial solve per worker, all at once.
+            use rayon::prelude::*;
+            (0..rayon::current_num_threads())
+                .into_par_iter()
+                .with_max_len(1)
+                .map(|_| timed(options(kernel)))
+                .collect::<Result<Vec<_>>>()?
+        }
+    };
+    Ok((times, t0.elapsed().as_secs_f64()))
+}
+
+/// Largest |a − b| over both tables (0 where both are ∞).
+fn max_value_diff(a: &ValueTable, b: &ValueTable) -> f64 {
+    (0..=a.steps())
+        .flat_map(|k| {
+            let (ra, rb) = (
+                a.values_row(k).unwrap_or(&[]),
+                b.values_row(k).unwrap_or(&[]),
+            );
+            ra.iter().zip(rb).map(|(x, y)| {
+                if x.to_bits() == y.to_bits() {
+                    0.0
+                } else {
+                    (x - y).abs()
+                }
+            })
+        })
+        .fold(0.0, f64::max)
+}
+
 pub fn run(args: BenchArgs) -> Result<()> {
     let model = BusModel::default();
     let cycle = DriveCycle::synthetic(&SyntheticCycleParams {
@@ -93,10 +205,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let all = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    let mut threads = vec![1];
-    if all > 1 {
-        threads.push(all);
-    }
     let grids = [
         DpGrid::default(),
         DpGrid {
@@ -104,36 +212,77 @@ pub fn run(args: BenchArgs) -> Result<()> {
             ..DpGrid::default()
         },
     ];
+    let kernels = Kernel::available();
     let mut cases = Vec::new();
-    for &t in &threads {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .context("building the thread pool")?;
-        for grid in &grids {
-            let cfg = DpConfig {
-                grid: grid.clone(),
-                ..Default::default()
-            };
-            // One untimed run warms caches and the pool.
-            pool.install(|| solve(&problem, &cfg))?;
-            let mut ms: Vec<f64> = (0..args.repeats)
-                .map(|_| {
-                    let t0 = Instant::now();
-                    let r = pool.install(|| solve(&problem, &cfg));
-                    let dt = t0.elapsed().as_secs_f64() * 1e3;
-                    r.map(|_| dt)
-                })
-                .collect::<Result<_, _>>()?;
-            ms.sort_by(f64::total_cmp);
-            cases.push(Case {
-                steps: demand.len(),
-                states: grid.soc_sc_points,
-                controls: grid.control_levels,
-                threads: t,
-                median_ms: ms[ms.len() / 2],
-                min_ms: ms[0],
-            });
+    let mut setups = Vec::new();
+    for grid in &grids {
+        let cfg = DpConfig {
+            grid: grid.clone(),
+            ..Default::default()
+        };
+        let t0 = Instant::now();
+        let setup = DpSetup::new(&model, &cfg)?;
+        let setup_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let reference = setup.solve(&problem, &cfg, &options(Kernel::Exhaustive))?;
+        let tables: Vec<ValueTable> = kernels
+            .iter()
+            .map(|&k| setup.solve(&problem, &cfg, &options(k)))
+            .collect::<Result<_, _>>()?;
+        setups.push(SetupCase {
+            states: grid.soc_sc_points,
+            controls: grid.control_levels,
+            setup_ms,
+            setup_bytes: setup.memory_bytes(),
+            table_bytes: reference.memory_bytes(),
+            battery_rows: reference.stats().battery_rows,
+        });
+        let mut modes = vec![(1, Mode::Serial)];
+        if all > 1 {
+            modes.push((all, Mode::SideBySide));
+            modes.push((all, Mode::ParallelStates));
+        }
+        for (threads, mode) in modes {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .context("building the thread pool")?;
+            // Rounds interleave the kernels, rotating their order, so a change
+            // of machine load hits them alike.
+            let mut ms = vec![Vec::new(); kernels.len()];
+            let mut wall = vec![0.0; kernels.len()];
+            for round in 0..=args.repeats as usize {
+                for o in 0..kernels.len() {
+                    let k = (o + round) % kernels.len();
+                    let (times, pair_s) =
+                        pool.install(|| time_solves(&setup, &problem, &cfg, kernels[k], mode))?;
+                    // Round 0 warms caches and the pool: untimed.
+                    if round > 0 {
+                        ms[k].extend(times);
+                        wall[k] += pair_s;
+                    }
+                }
+            }
+            for (k, &kernel) in kernels.iter().enumerate() {
+                let v = &mut ms[k];
+                v.sort_by(f64::total_cmp);
+                let solves = if mode == Mode::SideBySide { threads } else { 1 };
+                let s = tables[k].stats();
+                cases.push(Case {
+                    kernel: kernel.name(),
+                    steps: demand.len(),
+                    states: grid.soc_sc_points,
+                    controls: grid.control_levels,
+                    threads,
+                    mode: mode.name(),
+                    median_ms: v[v.len() / 2],
+                    min_ms: v[0],
+                    solves_per_s: f64::from(args.repeats) * solves as f64 / wall[k],
+                    max_value_diff: max_value_diff(&reference, &tables[k]),
+                    full_scan_share: s.full_scan_share(),
+                    evaluations_share: s.evaluations as f64
+                        / reference.stats().evaluations.max(1) as f64,
+                });
+            }
         }
     }
     let cfg = DpConfig::default();
@@ -181,6 +330,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     };
     let report = Report {
         dp: cases,
+        setup: setups,
         rollout,
         planning,
         machine: Machine {
@@ -196,13 +346,39 @@ pub fn run(args: BenchArgs) -> Result<()> {
             report.machine.cpu_model, report.machine.cpus
         );
         println!(
-            "{:>6} {:>7} {:>9} {:>8} {:>10} {:>8}",
-            "steps", "states", "controls", "threads", "median_ms", "min_ms"
+            "{:>16} {:>6} {:>7} {:>9} {:>8} {:>15} {:>10} {:>8} {:>8} {:>9} {:>10}",
+            "kernel",
+            "steps",
+            "states",
+            "controls",
+            "threads",
+            "mode",
+            "median_ms",
+            "min_ms",
+            "solves/s",
+            "max_diff",
+            "full_scan"
         );
         for c in &report.dp {
             println!(
-                "{:>6} {:>7} {:>9} {:>8} {:>10.1} {:>8.1}",
-                c.steps, c.states, c.controls, c.threads, c.median_ms, c.min_ms
+                "{:>16} {:>6} {:>7} {:>9} {:>8} {:>15} {:>10.1} {:>8.1} {:>8.1} {:>9.1e} {:>10.4}",
+                c.kernel,
+                c.steps,
+                c.states,
+                c.controls,
+                c.threads,
+                c.mode,
+                c.median_ms,
+                c.min_ms,
+                c.solves_per_s,
+                c.max_value_diff,
+                c.full_scan_share
+            );
+        }
+        for s in &report.setup {
+            println!(
+                "setup {} x {}: {:.1} ms, {} bytes shared; one table {} bytes ({} battery rows)",
+                s.states, s.controls, s.setup_ms, s.setup_bytes, s.table_bytes, s.battery_rows
             );
         }
         let r = &report.rollout;

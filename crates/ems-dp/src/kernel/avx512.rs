@@ -189,11 +189,7 @@ unsafe fn one(c: &StepCtx<'_>, i: usize, prev: usize, n: &mut Counters) -> (f64,
         return (INF, NONE);
     }
     let row = i * c.nc;
-    if prev == NONE
-        || hi - lo < W
-        || !c.cert.ok16[i]
-        || c.bat_curv == f64::NEG_INFINITY
-    {
+    if prev == NONE || hi - lo < W || !c.cert.ok16[i] || c.bat_curv == f64::NEG_INFINITY {
         n.states_scanned += 1;
         n.evals += (hi - lo) as u64;
         // SAFETY: lo..hi is the state's feasible range.

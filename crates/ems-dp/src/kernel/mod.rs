@@ -147,8 +147,7 @@ impl SlopeTable {
     /// Rebuilds the table for the slopes `dv` (dv[m] = next[m+1] − next[m]).
     pub(crate) fn build(&mut self, dv: &[f64]) {
         let ns = dv.len();
-        for m in 0..ns - 1 {
-            let d = dv[m];
+        for (m, &d) in dv[..ns - 1].iter().enumerate() {
             let f = d.is_finite();
             self.min[m] = if f { d } else { f64::NEG_INFINITY };
             self.max[m] = if f { d } else { INF };
@@ -348,14 +347,16 @@ impl StepCtx<'_> {
         wp: f64,
         best: f64,
     ) -> bool {
-        // `!(x >= 0)` rather than `x < 0`: a NaN fails the certificate.
-        if !(s.is_finite() && wp.is_finite() && self.bat_curv + self.cert.curv_lb(i, s) >= 0.0) {
+        // Written as `x >= 0` tests so that a NaN anywhere fails the certificate.
+        let convex = self.bat_curv + self.cert.curv_lb(i, s) >= 0.0;
+        if !(s.is_finite() && wp.is_finite() && convex) {
             return false;
         }
         let f0 = self.f(row, b, s);
         let scale = f0.abs() + s.abs() * p;
         if let Some(b1) = b_next {
-            if !(self.f(row, b1, s) - f0 >= REL * scale) {
+            let rising = self.f(row, b1, s) - f0 >= REL * scale;
+            if !rising {
                 return false;
             }
         }
