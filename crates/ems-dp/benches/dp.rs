@@ -1,8 +1,11 @@
 //! Criterion bench of the backward pass: the default grid and 201 × 201, on
-//! 1200 steps of the synthetic city-bus cycle at PLF 1, one thread and all cores.
+//! 1200 steps of the synthetic city-bus cycle at PLF 1, every kernel this CPU
+//! runs, one solve on one thread; and the certified kernel with its steps
+//! split over all cores (`Parallelism::States`). The setup is built once, as
+//! a service does, so the times are those of the solve alone.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use ems_dp::{solve, DpConfig, DpGrid, DpProblem};
+use ems_dp::{DpConfig, DpGrid, DpProblem, DpSetup, Kernel, Parallelism, SolveOptions};
 use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
 
 fn bench_dp(c: &mut Criterion) {
@@ -33,21 +36,36 @@ fn bench_dp(c: &mut Criterion) {
     let all = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(all)
+        .build()
+        .expect("thread pool");
     let mut group = c.benchmark_group("dp_1200_steps");
     group.sample_size(10);
-    for threads in [1, all] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .expect("thread pool");
-        for (name, grid) in &grids {
-            let cfg = DpConfig {
-                grid: grid.clone(),
-                ..Default::default()
+    for (name, grid) in &grids {
+        let cfg = DpConfig {
+            grid: grid.clone(),
+            ..Default::default()
+        };
+        let setup = DpSetup::new(&model, &cfg).expect("setup");
+        for kernel in Kernel::available() {
+            let opts = SolveOptions {
+                kernel,
+                parallelism: Parallelism::Serial,
             };
-            group.bench_function(format!("{name}_{threads}t"), |b| {
-                b.iter(|| pool.install(|| solve(&problem, &cfg).expect("solve")))
+            group.bench_function(format!("{name}_{}_1t", kernel.name()), |b| {
+                b.iter(|| setup.solve(&problem, &cfg, &opts).expect("solve"))
             });
+        }
+        if all > 1 {
+            let opts = SolveOptions {
+                kernel: Kernel::Auto,
+                parallelism: Parallelism::States,
+            };
+            group.bench_function(
+                format!("{name}_{}_{all}t_states", Kernel::Auto.name()),
+                |b| b.iter(|| pool.install(|| setup.solve(&problem, &cfg, &opts).expect("solve"))),
+            );
         }
     }
     group.finish();

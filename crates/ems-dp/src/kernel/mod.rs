@@ -73,6 +73,8 @@ pub(crate) const NEXT_PAD: usize = 32;
 /// more often than down (study `dp-speed`: window −3..+4).
 const WINDOW: usize = 8;
 const WINDOW_BELOW: usize = 3;
+/// Controls the scalar window keeps on each side of its minimum.
+const EDGE: usize = 2;
 
 /// Whether this CPU runs the AVX-512 kernel (AVX-512F and VL).
 pub(crate) fn avx512_detected() -> bool {
@@ -424,10 +426,10 @@ fn certified_state(c: &StepCtx<'_>, i: usize, prev: usize, n: &mut Counters) -> 
         n.evals += (hi - lo) as u64;
         return c.scan_arg(i, lo, hi);
     }
-    // Walk the window while its minimum sits on an edge: the certificate
-    // bounds the controls beyond the edge by f at the edge, which is tight
-    // only once the minimum is inside.
-    while arg == wl && wl > lo {
+    // Widen the window while its minimum is within EDGE of an edge: the
+    // certificate bounds the controls beyond an edge by f at the edge, a
+    // bound that is tight only with the minimum well inside.
+    while arg < wl + EDGE && wl > lo {
         wl -= 1;
         let v = c.eval(i, wl);
         if v < best {
@@ -435,7 +437,7 @@ fn certified_state(c: &StepCtx<'_>, i: usize, prev: usize, n: &mut Counters) -> 
             arg = wl;
         }
     }
-    while arg == wh - 1 && wh < hi {
+    while arg + EDGE >= wh && wh < hi {
         let v = c.eval(i, wh);
         wh += 1;
         if v < best {
