@@ -37,6 +37,25 @@ fn main() {
         q_loss: 2e-5,
         soc_sc_target: 0.8,
     };
+    {
+        let t = ems_dp::solve(&p, &DpConfig::default()).expect("solve");
+        let mut ms: Vec<f64> = (0..35)
+            .map(|r| {
+                let t0 = Instant::now();
+                let x = 0.6 + 0.3 * f64::from(r) / 35.0;
+                std::hint::black_box(t.roll_out(0, x, demand.len()).expect("roll-out"));
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        ms.sort_by(f64::total_cmp);
+        println!(
+            "roll-out: median {:.2} ms, min {:.2} ms; table {} bytes, setup {} bytes",
+            ms[17],
+            ms[0],
+            t.memory_bytes(),
+            t.setup().memory_bytes()
+        );
+    }
     for ns in [551, 201] {
         let cfg = DpConfig {
             grid: DpGrid {

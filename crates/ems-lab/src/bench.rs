@@ -60,6 +60,12 @@ struct SetupCase {
     table_bytes: usize,
     /// Distinct demands of the route (battery sides computed and stored).
     battery_rows: usize,
+    /// Per-solve split of the certified (`Kernel::Auto`) solve, median over
+    /// the repeats, ms: terminal row + table allocation, battery sides,
+    /// backward recursion.
+    terminal_ms: f64,
+    battery_ms: f64,
+    backward_ms: f64,
 }
 
 /// A forward roll-out of the default table: what one cached cloud plan costs.
@@ -228,6 +234,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
             .iter()
             .map(|&k| setup.solve(&problem, &cfg, &options(k)))
             .collect::<Result<_, _>>()?;
+        let mut split: Vec<ems_dp::SolveTimes> = (0..args.repeats)
+            .map(|_| {
+                setup
+                    .solve(&problem, &cfg, &options(Kernel::Auto))
+                    .map(|t| t.stats().times)
+            })
+            .collect::<Result<_, _>>()?;
+        let median = |split: &mut Vec<ems_dp::SolveTimes>, f: fn(&ems_dp::SolveTimes) -> f64| {
+            split.sort_by(|a, b| f(a).total_cmp(&f(b)));
+            f(&split[split.len() / 2])
+        };
         setups.push(SetupCase {
             states: grid.soc_sc_points,
             controls: grid.control_levels,
@@ -235,6 +252,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
             setup_bytes: setup.memory_bytes(),
             table_bytes: reference.memory_bytes(),
             battery_rows: reference.stats().battery_rows,
+            terminal_ms: median(&mut split, |t| t.terminal_ms),
+            battery_ms: median(&mut split, |t| t.battery_ms),
+            backward_ms: median(&mut split, |t| t.backward_ms),
         });
         let mut modes = vec![(1, Mode::Serial)];
         if all > 1 {
@@ -377,8 +397,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
         }
         for s in &report.setup {
             println!(
-                "setup {} x {}: {:.1} ms, {} bytes shared; one table {} bytes ({} battery rows)",
-                s.states, s.controls, s.setup_ms, s.setup_bytes, s.table_bytes, s.battery_rows
+                "setup {} x {}: {:.1} ms, {} bytes shared; one table {} bytes ({} battery rows); \
+                 solve split: terminal {:.1} ms, battery {:.1} ms, backward {:.1} ms",
+                s.states,
+                s.controls,
+                s.setup_ms,
+                s.setup_bytes,
+                s.table_bytes,
+                s.battery_rows,
+                s.terminal_ms,
+                s.battery_ms,
+                s.backward_ms
             );
         }
         let r = &report.rollout;
