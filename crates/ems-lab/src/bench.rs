@@ -46,6 +46,10 @@ struct Case {
     full_scan_share: f64,
     /// Share of the exhaustive kernel's cost evaluations this kernel made.
     evaluations_share: f64,
+    /// Median over the rounds of (exhaustive round time / this kernel's round
+    /// time): the kernels of a round ran back to back, so this ratio is far
+    /// less sensitive to other load on the machine than a ratio of medians.
+    speedup_vs_exhaustive: f64,
 }
 
 /// What a solve builds once per (model, grid, dt) and what one table holds.
@@ -218,7 +222,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
             ..DpGrid::default()
         },
     ];
+    // The exhaustive reference first: the paired speed-ups divide by it.
     let kernels = Kernel::available();
+    debug_assert_eq!(kernels[0], Kernel::Exhaustive);
     let mut cases = Vec::new();
     let mut setups = Vec::new();
     for grid in &grids {
@@ -269,7 +275,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             // Rounds interleave the kernels, rotating their order, so a change
             // of machine load hits them alike.
             let mut ms = vec![Vec::new(); kernels.len()];
-            let mut wall = vec![0.0; kernels.len()];
+            let mut wall = vec![Vec::new(); kernels.len()];
             for round in 0..=args.repeats as usize {
                 for o in 0..kernels.len() {
                     let k = (o + round) % kernels.len();
@@ -278,7 +284,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     // Round 0 warms caches and the pool: untimed.
                     if round > 0 {
                         ms[k].extend(times);
-                        wall[k] += pair_s;
+                        wall[k].push(pair_s);
                     }
                 }
             }
@@ -287,6 +293,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 v.sort_by(f64::total_cmp);
                 let solves = if mode == Mode::SideBySide { threads } else { 1 };
                 let s = tables[k].stats();
+                let mut paired: Vec<f64> =
+                    wall[0].iter().zip(&wall[k]).map(|(e, t)| e / t).collect();
+                paired.sort_by(f64::total_cmp);
+                let wall_s: f64 = wall[k].iter().sum();
                 cases.push(Case {
                     kernel: kernel.name(),
                     steps: demand.len(),
@@ -296,11 +306,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     mode: mode.name(),
                     median_ms: v[v.len() / 2],
                     min_ms: v[0],
-                    solves_per_s: f64::from(args.repeats) * solves as f64 / wall[k],
+                    solves_per_s: f64::from(args.repeats) * solves as f64 / wall_s,
                     max_value_diff: max_value_diff(&reference, &tables[k]),
                     full_scan_share: s.full_scan_share(),
                     evaluations_share: s.evaluations as f64
                         / reference.stats().evaluations.max(1) as f64,
+                    speedup_vs_exhaustive: paired[paired.len() / 2],
                 });
             }
         }
@@ -366,7 +377,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             report.machine.cpu_model, report.machine.cpus
         );
         println!(
-            "{:>16} {:>6} {:>7} {:>9} {:>8} {:>15} {:>10} {:>8} {:>8} {:>9} {:>10}",
+            "{:>16} {:>6} {:>7} {:>9} {:>8} {:>15} {:>10} {:>8} {:>8} {:>8} {:>9} {:>10}",
             "kernel",
             "steps",
             "states",
@@ -376,12 +387,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "median_ms",
             "min_ms",
             "solves/s",
+            "speedup",
             "max_diff",
             "full_scan"
         );
         for c in &report.dp {
             println!(
-                "{:>16} {:>6} {:>7} {:>9} {:>8} {:>15} {:>10.1} {:>8.1} {:>8.1} {:>9.1e} {:>10.4}",
+                "{:>16} {:>6} {:>7} {:>9} {:>8} {:>15} {:>10.1} {:>8.1} {:>8.1} {:>8.2} {:>9.1e} {:>10.4}",
                 c.kernel,
                 c.steps,
                 c.states,
@@ -391,6 +403,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 c.median_ms,
                 c.min_ms,
                 c.solves_per_s,
+                c.speedup_vs_exhaustive,
                 c.max_value_diff,
                 c.full_scan_share
             );
