@@ -8,14 +8,20 @@ use ems_dp::{solve_with, DpConfig, DpGrid, DpProblem, DpSetup, Kernel, SolveOpti
 use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
 
 /// CPU time of this thread, ms (Linux: /proc/thread-self/schedstat), so that
-/// time the machine gave to other processes is not counted; wall time elsewhere.
+/// time the machine gave to other processes is not counted (with `CPU_TIME`
+/// set; wall time otherwise, as `ems-lab bench`).
 fn cpu_ms() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
     Some(s.split_whitespace().next()?.parse::<f64>().ok()? / 1e6)
 }
 
 fn now_ms(t0: Instant) -> f64 {
-    cpu_ms().unwrap_or_else(|| t0.elapsed().as_secs_f64() * 1e3)
+    if std::env::var_os("CPU_TIME").is_some() {
+        if let Some(ms) = cpu_ms() {
+            return ms;
+        }
+    }
+    t0.elapsed().as_secs_f64() * 1e3
 }
 
 fn main() {

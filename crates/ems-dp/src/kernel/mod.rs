@@ -349,21 +349,18 @@ impl StepCtx<'_> {
         wp: f64,
         best: f64,
     ) -> bool {
-        // Written as `x >= 0` tests so that a NaN anywhere fails the certificate.
+        // Every condition is computed and combined with a non-short-circuit
+        // `&`: fewer branches to mispredict (the study's `CertFast`), and all
+        // operations are plain arithmetic on values already loaded. Written as
+        // `x >= 0` tests so that a NaN anywhere fails the certificate.
         let convex = self.bat_curv + self.cert.curv_lb(i, s) >= 0.0;
-        if !(s.is_finite() && wp.is_finite() && convex) {
-            return false;
-        }
         let f0 = self.f(row, b, s);
         let scale = f0.abs() + s.abs() * p;
-        if let Some(b1) = b_next {
-            let rising = self.f(row, b1, s) - f0 >= REL * scale;
-            if !rising {
-                return false;
-            }
-        }
+        let f1 = b_next.map_or(INF, |b1| self.f(row, b1, s));
+        let rising = f1 - f0 >= REL * scale;
         let bound = f0 + wp - s * p;
-        bound > best + REL * (best.abs() + wp.abs() + scale) + 4.0 * self.cert.pen_eps
+        let above = bound > best + REL * (best.abs() + wp.abs() + scale) + 4.0 * self.cert.pen_eps;
+        s.is_finite() & wp.is_finite() & convex & rising & above
     }
 }
 
