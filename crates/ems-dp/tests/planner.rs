@@ -3,13 +3,13 @@
 use ems_dp::{solve, DpConfig, DpGrid, DpProblem, TerminalCondition};
 use hess_model::{BusModel, DriveCycle, StageCost, SyntheticCycleParams};
 
-fn china_cycle() -> Option<DriveCycle> {
-    let Ok(dir) = std::env::var("EMS_DATA_DIR") else {
-        eprintln!("skipped real-data part: EMS_DATA_DIR not set");
-        return None;
-    };
+/// The China city-bus cycle from `EMS_DATA_DIR` (the tests that read it are ignored unless
+/// run with the data, and fail without it).
+fn china_cycle() -> DriveCycle {
+    let dir = std::env::var("EMS_DATA_DIR")
+        .expect("this test reads the real data: set EMS_DATA_DIR (e.g. ../shared/data)");
     let path = std::path::Path::new(&dir).join("china_bus_cycle.csv");
-    Some(DriveCycle::load_csv(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
+    DriveCycle::load_csv(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// The tests' standard problem: battery at SOC 0.6, new, target SOC_sc 0.8.
@@ -203,10 +203,14 @@ fn check_consistency(cycle: &DriveCycle, plf: f64) {
 #[test]
 fn roll_out_reproduces_the_backward_value() {
     check_consistency(&synthetic(1314.0), 1.0);
-    if let Some(c) = china_cycle() {
-        check_consistency(&c, 1.0);
-        check_consistency(&c, 0.3);
-    }
+}
+
+#[test]
+#[ignore = "needs EMS_DATA_DIR"]
+fn roll_out_reproduces_the_backward_value_on_the_china_cycle() {
+    let c = china_cycle();
+    check_consistency(&c, 1.0);
+    check_consistency(&c, 0.3);
 }
 
 fn refinement(cycle: &DriveCycle) {
@@ -235,10 +239,13 @@ fn refinement(cycle: &DriveCycle) {
 
 #[test]
 fn finer_grids_change_the_cost_by_less_than_half_a_percent() {
-    match china_cycle() {
-        Some(c) => refinement(&c),
-        None => refinement(&synthetic(1314.0)),
-    }
+    refinement(&synthetic(1314.0));
+}
+
+#[test]
+#[ignore = "needs EMS_DATA_DIR"]
+fn finer_grids_change_the_cost_by_less_than_half_a_percent_on_the_china_cycle() {
+    refinement(&china_cycle());
 }
 
 #[test]
@@ -280,10 +287,19 @@ fn bad_inputs_are_named() {
 
 #[test]
 fn bracketed_roll_out_agrees_with_the_full_search() {
+    bracketed_roll_out_agrees_with_the_full_search_on(&synthetic(1314.0));
+}
+
+#[test]
+#[ignore = "needs EMS_DATA_DIR"]
+fn bracketed_roll_out_agrees_with_the_full_search_on_the_china_cycle() {
+    bracketed_roll_out_agrees_with_the_full_search_on(&china_cycle());
+}
+
+fn bracketed_roll_out_agrees_with_the_full_search_on(cycle: &DriveCycle) {
     let model = BusModel::default();
-    let cycle = china_cycle().unwrap_or_else(|| synthetic(1314.0));
     for plf in [0.0, 0.6, 1.0] {
-        let demand = model.vehicle.demand_profile_w(&cycle, plf);
+        let demand = model.vehicle.demand_profile_w(cycle, plf);
         let problem = problem(&model, &demand);
         let table = solve(&problem, &DpConfig::default()).unwrap();
         for (k, x0) in [(0, 0.8), (0, 0.523), (400, 0.91), (900, 0.66)] {
