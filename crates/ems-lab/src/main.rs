@@ -3,6 +3,7 @@
 //! real data given by path.
 
 mod bench;
+mod buckets;
 mod demo;
 mod plots;
 mod predictors;
@@ -31,6 +32,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Evaluate the four passenger-load-factor predictors (Table 5, Fig. 19-21).
     Predictors(predictors::PredictorsArgs),
+    /// Measure the cost a trip loses on a neighbouring condition's shared table (cache bucket widths).
+    Buckets(buckets::BucketsArgs),
 }
 
 fn main() {
@@ -40,6 +43,7 @@ fn main() {
         Command::Reproduce(args) => reproduce::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Predictors(args) => predictors::run(args),
+        Command::Buckets(args) => buckets::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

@@ -24,10 +24,10 @@ pub mod experiments;
 mod in_process;
 mod strategies;
 
-pub use ems_plan::{PlannerConfig, PlanningMode};
+pub use ems_plan::{PlannerConfig, PlanningMode, TableCondition};
 pub use ems_plant::{Plant, PlantState, StepRecord, TimeSeries, TripCost};
 pub use in_process::InProcessCloud;
 pub use strategies::{
-    nominal_rule, open_loop_run, plan_full_trip, planner, rule_table, run_strategy, settle,
-    RulePoint, Scenario, SimConfig, SimError, Strategy, StrategyResult,
+    nominal_rule, open_loop_run, plan_full_trip, planner, rule_table, run_proposed_on_table,
+    run_strategy, settle, RulePoint, Scenario, SimConfig, SimError, Strategy, StrategyResult,
 };

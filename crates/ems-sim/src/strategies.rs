@@ -89,7 +89,7 @@ impl Scenario {
     }
 
     /// The condition of a full-trip table at `plf` for this trip's battery and start state.
-    fn condition(&self, plf: f64) -> TableCondition {
+    pub fn condition(&self, plf: f64) -> TableCondition {
         TableCondition {
             plf,
             soh: self.soh,
@@ -322,6 +322,34 @@ fn check(scenario: &Scenario, cfg: &SimConfig) -> Result<(), SimError> {
     Ok(())
 }
 
+/// The proposed strategy with its plans made on a table solved for `table` (shared mode) —
+/// e.g. a cache's bucket centre next to the trip's own condition: how much a trip loses when
+/// the cloud answers it from a neighbouring condition's table (the `buckets` study of
+/// `ems-lab`). In receding mode `table.plf` is the PLF planned for.
+pub fn run_proposed_on_table(
+    model: &BusModel,
+    scenario: &Scenario,
+    cfg: &SimConfig,
+    table: TableCondition,
+) -> Result<StrategyResult, SimError> {
+    check(scenario, cfg)?;
+    let q_loss = model.cost.aging().q_loss_from_soh(scenario.soh);
+    let actual = model
+        .vehicle
+        .demand_profile_w(&scenario.cycle, scenario.true_plf);
+    let mut plant =
+        Plant::new(model.clone(), scenario.start, q_loss, cfg.planner.dp.dt_s).recording();
+    let (plans, rule) = run_proposed(model, scenario, cfg, &actual, &mut plant, table)?;
+    Ok(StrategyResult::from_plant(
+        Strategy::Proposed,
+        &plant,
+        scenario.start.soc_sc,
+        cfg,
+        plans,
+        Some(rule),
+    ))
+}
+
 /// The proposed strategy: the shared trip loop against the pipeline in process.
 fn run_proposed(
     model: &BusModel,
@@ -329,6 +357,7 @@ fn run_proposed(
     cfg: &SimConfig,
     actual: &[f64],
     plant: &mut Plant,
+    table: TableCondition,
 ) -> Result<(usize, Rule), SimError> {
     let planner = planner(model, cfg)?;
     let route = Route {
@@ -336,8 +365,7 @@ fn run_proposed(
         version: 1,
         cycle: scenario.cycle.clone(),
     };
-    let mut cloud =
-        InProcessCloud::new(&planner, &route, scenario.condition(scenario.predicted_plf))?;
+    let mut cloud = InProcessCloud::new(&planner, &route, table)?;
     let dt_s = cfg.planner.dp.dt_s;
     let spec = TripSpec {
         bus_id: "simulated".into(),
@@ -408,7 +436,8 @@ pub fn run_strategy(
             (0, Some(rule))
         }
         Strategy::Proposed => {
-            let (plans, rule) = run_proposed(model, scenario, cfg, &actual, &mut plant)?;
+            let table = scenario.condition(scenario.predicted_plf);
+            let (plans, rule) = run_proposed(model, scenario, cfg, &actual, &mut plant, table)?;
             (plans, Some(rule))
         }
     };
