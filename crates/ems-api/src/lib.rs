@@ -91,6 +91,16 @@ impl std::str::FromStr for PlanningMode {
 /// Planning horizon of one plan, s (paper §3.2.1).
 pub const PLAN_HORIZON_S: usize = 1200;
 
+/// Resolution of the reference powers on the wire, W. The controller's power limits are
+/// hundreds of kW, so a whole watt is far below anything it can act on, and a rounded number
+/// prints in a third of the bytes of a full-precision one.
+pub const PLAN_POWER_RESOLUTION_W: f64 = 1.0;
+
+/// Request header: how long the client will wait for this answer, ms. The service refuses
+/// at once (503 + `Retry-After`) a plan it cannot finish before then, rather than working
+/// on an answer nobody waits for.
+pub const DEADLINE_HEADER: &str = "x-request-deadline-ms";
+
 /// `POST /v1/plan`: a bus's state, asking for its next reference.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(ToSchema))]
@@ -119,6 +129,11 @@ pub struct PlanRequest {
     /// default the service's target ([`DEFAULT_SOC_SC_TARGET`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub soc_sc_target: Option<f64>,
+    /// Return the whole planned horizon (up to 1200 samples per array) and the SOC_sc
+    /// trajectory, for research clients (~50 KB). By default a plan carries only the samples
+    /// the onboard controller reads — those inside `valid_for_s` — and no `soc_sc_ref`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub full_horizon: bool,
 }
 
 /// The onboard rule of a plan: `P_sc = slope·P_demand + intercept_w` (§3.2.2-3.2.3), how well
@@ -227,13 +242,17 @@ pub struct PlanResponse {
     pub plf_model: String,
     /// Which PLF the plan used.
     pub plf_source: PlfSource,
-    /// Predicted HESS demand per step, W (up to the 1200 s horizon, clipped at the trip end).
+    /// Predicted HESS demand per step, W, rounded to [`PLAN_POWER_RESOLUTION_W`]: the steps
+    /// inside `valid_for_s` (clipped at the trip end), or the whole 1200 s horizon when the
+    /// request asked for `full_horizon`.
     pub p_demand_ref_w: Vec<f64>,
-    /// Battery power reference per step, W. `p_bat_ref_w + p_sc_ref_w = p_demand_ref_w`.
+    /// Battery power reference per step, W: exactly `p_demand_ref_w − p_sc_ref_w`.
     pub p_bat_ref_w: Vec<f64>,
-    /// Supercapacitor power reference per step, W.
+    /// Supercapacitor power reference per step, W, rounded to [`PLAN_POWER_RESOLUTION_W`].
     pub p_sc_ref_w: Vec<f64>,
-    /// SOC_sc at the start of each step and after the last (one more than the power arrays).
+    /// SOC_sc at the start of each step and after the last (one more than the power arrays);
+    /// only with `full_horizon` (absent, i.e. empty, otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub soc_sc_ref: Vec<f64>,
     /// The onboard rule; absent only when `rule_source` is `unavailable`.
     #[serde(default, skip_serializing_if = "Option::is_none")]

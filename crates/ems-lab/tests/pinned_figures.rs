@@ -3,6 +3,12 @@
 //! planning pipeline and the trip loop were written once for the cloud, the bus and the
 //! simulator) with the commands below. Every number of the fixture must come out again; the
 //! output may carry fields the fixture does not have.
+//!
+//! One deliberate change since: a plan on the wire carries only the samples the controller
+//! reads, at whole watts (issue 11: a plan the size of what the bus uses). The proposed
+//! strategy follows the wire plan, so its figures moved by ~1e-6 of the trip cost; they are
+//! held to [`PROPOSED_TOLERANCE`] (the 0.05 % the change was allowed), every other figure
+//! still to 1e-9.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -32,7 +38,11 @@ fn reproduce(args: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
 }
 
-/// Every leaf of `pinned` is in `got`, numbers equal to 1e-9 (relative, absolute below 1).
+/// Tolerance of the proposed strategy's figures (relative, absolute below 1): 0.05 %.
+const PROPOSED_TOLERANCE: f64 = 5e-4;
+
+/// Every leaf of `pinned` is in `got`, numbers equal to 1e-9 (relative, absolute below 1),
+/// the proposed strategy's to [`PROPOSED_TOLERANCE`].
 fn assert_pinned(got: &Value, pinned: &Value, path: &str) {
     match (got, pinned) {
         (Value::Object(g), Value::Object(p)) => {
@@ -51,8 +61,13 @@ fn assert_pinned(got: &Value, pinned: &Value, path: &str) {
         }
         (Value::Number(g), Value::Number(p)) => {
             let (g, p) = (g.as_f64().unwrap(), p.as_f64().unwrap());
+            let tol = if path.contains(".strategies.proposed.") {
+                PROPOSED_TOLERANCE
+            } else {
+                1e-9
+            };
             assert!(
-                (g - p).abs() <= 1e-9 * p.abs().max(1.0),
+                (g - p).abs() <= tol * p.abs().max(1.0),
                 "{path}: {g} differs from the pinned {p}"
             );
         }

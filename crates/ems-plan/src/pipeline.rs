@@ -2,7 +2,9 @@
 
 use std::time::Instant;
 
-use ems_api::{CostSplit, PlanResponse, PlanRule, PlfSource, RuleSource, SolverInfo};
+use ems_api::{
+    CostSplit, PlanResponse, PlanRule, PlfSource, RuleSource, SolverInfo, PLAN_POWER_RESOLUTION_W,
+};
 use ems_dp::{DpProblem, Plan, ValueTable};
 use hess_model::{BusModel, StageCost};
 
@@ -114,6 +116,9 @@ pub struct PlanMeta {
     pub plf_source: PlfSource,
     /// True when the table was solved earlier (for any bus).
     pub table_reused: bool,
+    /// Send the whole planned horizon and the SOC_sc trajectory, not only the samples the
+    /// controller reads ([`ems_api::PlanRequest::full_horizon`]).
+    pub full_horizon: bool,
 }
 
 /// The pipeline for one bus model and one configuration.
@@ -320,22 +325,56 @@ impl Planned {
     }
 
     /// The wire answer: the one place a plan becomes a [`PlanResponse`].
+    ///
+    /// What goes on the wire is what the controller reads: the samples inside `valid_for_s`
+    /// (it never follows a reference past its validity, it asks again and falls back to the
+    /// rule meanwhile), powers rounded to [`PLAN_POWER_RESOLUTION_W`] with the battery's the
+    /// exact difference of the other two, and no SOC_sc trajectory — unless
+    /// `meta.full_horizon` asks for all of it. The rule is fitted to the whole horizon
+    /// before this, so it does not depend on what is sent.
     pub fn response(&self, planner: &Planner, meta: PlanMeta) -> PlanResponse {
         let dp = &planner.config.dp;
         let dt_s = dp.dt_s;
+        let valid_for_s = planner.config.valid_for_s;
+        let steps = self.plan.steps.len();
+        let sent = if meta.full_horizon {
+            steps
+        } else {
+            // valid_for_s > 0 and dt_s > 0 are checked with the config: at least one sample.
+            ((valid_for_s / dt_s).ceil() as usize).min(steps)
+        };
+        let round = |w: f64| (w / PLAN_POWER_RESOLUTION_W).round() * PLAN_POWER_RESOLUTION_W;
+        let p_demand_ref_w: Vec<f64> = self.plan.steps[..sent]
+            .iter()
+            .map(|s| round(s.p_demand_w))
+            .collect();
+        let p_sc_ref_w: Vec<f64> = self.plan.steps[..sent]
+            .iter()
+            .map(|s| round(s.p_sc_w))
+            .collect();
+        let p_bat_ref_w = p_demand_ref_w
+            .iter()
+            .zip(&p_sc_ref_w)
+            .map(|(d, sc)| d - sc)
+            .collect();
+        let soc_sc_ref = if meta.full_horizon {
+            self.plan.soc_sc.clone()
+        } else {
+            Vec::new()
+        };
         PlanResponse {
             plan_id: meta.plan_id,
             issued_at: meta.issued_at,
-            valid_for_s: planner.config.valid_for_s,
+            valid_for_s,
             dt_s,
             start_position_s: self.start_step as f64 * dt_s,
             predicted_plf: meta.predicted_plf,
             plf_model: meta.plf_model,
             plf_source: meta.plf_source,
-            p_demand_ref_w: self.plan.p_demand_w(),
-            p_bat_ref_w: self.plan.p_bat_w(),
-            p_sc_ref_w: self.plan.p_sc_w(),
-            soc_sc_ref: self.plan.soc_sc.clone(),
+            p_demand_ref_w,
+            p_bat_ref_w,
+            p_sc_ref_w,
+            soc_sc_ref,
             rule: self.rule,
             rule_source: self.rule_source,
             cost: self.cost(),

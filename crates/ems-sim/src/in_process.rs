@@ -90,6 +90,7 @@ impl<'a> InProcessCloud<'a> {
                 plf_model: "in-process".into(),
                 plf_source,
                 table_reused: self.shared.is_some(),
+                full_horizon: req.full_horizon,
             },
         ))
     }

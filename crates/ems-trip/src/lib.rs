@@ -119,6 +119,7 @@ impl TripSpec {
             soh: self.soh,
             observed_plf: self.observed_plf,
             soc_sc_target: Some(self.soc_sc_target),
+            full_horizon: false,
         }
     }
 

@@ -210,12 +210,18 @@ impl CloudClient {
         })
     }
 
-    /// `POST /v1/plan`.
+    /// `POST /v1/plan`, telling the service how long this client waits
+    /// ([`ems_api::DEADLINE_HEADER`]): a plan that would come too late is refused at once
+    /// and the bus keeps its rule instead of waiting out the timeout.
     pub async fn plan(&self, req: &PlanRequest) -> Result<PlanResponse, RequestError> {
         let resp = self
             .http
             .post(format!("{}/v1/plan", self.base))
             .timeout(self.timeout)
+            .header(
+                ems_api::DEADLINE_HEADER,
+                self.timeout.as_millis().to_string(),
+            )
             .json(req)
             .send()
             .await

@@ -12,7 +12,7 @@ use axum::Json;
 use chrono::{DateTime, FixedOffset};
 use ems_api::{
     ErrorBody, Health, PlanRequest, PlanResponse, PlfPrediction, PlfSource, PredictRequest,
-    PredictResponse, RouteDetail, RouteList, RouteSummary, RouteUpload,
+    PredictResponse, RouteDetail, RouteList, RouteSummary, RouteUpload, DEADLINE_HEADER,
 };
 use hess_model::{CycleError, DriveCycle};
 
@@ -60,7 +60,7 @@ fn check_bus_id(id: &str) -> AppResult<()> {
 
 impl AppState {
     /// Checks every field of a plan request and resolves the route and the PLF.
-    fn plan_job(&self, req: &PlanRequest) -> AppResult<PlanJob> {
+    fn plan_job(&self, req: &PlanRequest, deadline: Instant) -> AppResult<PlanJob> {
         check_bus_id(&req.bus_id)?;
         let soc_bat = finite_in("soc_bat", req.soc_bat, 0.0, 1.0)?;
         let (lo, hi) = self.planner.soc_sc_range();
@@ -117,33 +117,59 @@ impl AppState {
             plf_source,
             plf_model: predictor.name().to_owned(),
             model_version: predictor.version(),
+            full_horizon: req.full_horizon,
+            deadline,
         })
     }
 }
 
 /// Plan the next horizon for one bus.
 #[utoipa::path(post, path = "/v1/plan", request_body = PlanRequest,
+    params(("x-request-deadline-ms" = Option<u64>, Header,
+        description = "How long the client waits, ms (default and ceiling: the service's request timeout)")),
     responses(
         (status = 200, description = "Reference profiles and rule", body = PlanResponse),
-        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 400, description = "Malformed JSON or x-request-deadline-ms", body = ErrorBody),
         (status = 404, description = "Unknown route", body = ErrorBody),
         (status = 413, description = "Body too large", body = ErrorBody),
         (status = 422, description = "A field is out of range or invalid", body = ErrorBody),
-        (status = 503, description = "Solve queue full or model not ready; see Retry-After", body = ErrorBody),
+        (status = 503, description = "The solve would finish after the deadline, the queue is full or the model is not ready; see Retry-After", body = ErrorBody),
         (status = 504, description = "Deadline passed", body = ErrorBody),
     ))]
 pub async fn plan(
     State(s): State<Arc<AppState>>,
+    headers: HeaderMap,
     ApiJson(req): ApiJson<PlanRequest>,
 ) -> AppResult<Json<PlanResponse>> {
     let t0 = Instant::now();
-    let ms = s.config.request_timeout_ms;
-    let job = s.plan_job(&req)?;
+    // The client's own deadline, never past the service's request timeout.
+    let ms = deadline_ms(&headers)?
+        .unwrap_or(s.config.request_timeout_ms)
+        .min(s.config.request_timeout_ms);
+    let job = s.plan_job(&req, t0 + Duration::from_millis(ms))?;
     let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(job))
         .await
         .map_err(|_| ApiError::deadline(ms))??;
     s.metrics.plan_latency_s.observe(t0.elapsed().as_secs_f64());
     Ok(Json(resp))
+}
+
+/// The client's deadline from [`DEADLINE_HEADER`], ms: a whole number ≥ 1.
+fn deadline_ms(headers: &HeaderMap) -> AppResult<Option<u64>> {
+    let Some(value) = headers.get(DEADLINE_HEADER) else {
+        return Ok(None);
+    };
+    let bad = || ApiError::bad_header(DEADLINE_HEADER, "expected a whole number of ms >= 1");
+    let ms: u64 = value
+        .to_str()
+        .map_err(|_| bad())?
+        .trim()
+        .parse()
+        .map_err(|_| bad())?;
+    if ms == 0 {
+        return Err(bad());
+    }
+    Ok(Some(ms))
 }
 
 /// Predict the PLF of a route at some times.

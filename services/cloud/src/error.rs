@@ -88,6 +88,49 @@ impl ApiError {
         e
     }
 
+    /// 503: the solve would finish after the client's deadline ([`crate::admission`]).
+    pub fn too_late(refusal: crate::admission::Refusal, budget_s: f64) -> Self {
+        let finish = if refusal.expected_finish_s.is_finite() {
+            format!("would finish in ~{:.0} ms", refusal.expected_finish_s * 1e3)
+        } else {
+            "cannot start at once and no solve time is measured yet".to_owned()
+        };
+        let mut e = Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            format!(
+                "the DP solve {finish}, after the deadline of {:.0} ms: retry later",
+                budget_s * 1e3
+            ),
+            None,
+        );
+        // Whole seconds, at least 1: a worker is expected to be free by then.
+        e.retry_after_s = Some(refusal.retry_after_s.ceil().clamp(1.0, 3600.0) as u32);
+        e
+    }
+
+    /// 503: the solve waited in the queue past the client's deadline and was dropped.
+    pub fn deadline_in_queue() -> Self {
+        let mut e = Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            "the deadline passed before a DP worker was free: retry later",
+            None,
+        );
+        e.retry_after_s = Some(1);
+        e
+    }
+
+    /// 400: a request header is malformed.
+    pub fn bad_header(name: &str, reason: impl Into<String>) -> Self {
+        Self::new(
+            StatusCode::BAD_REQUEST,
+            "bad_header",
+            format!("header `{name}`: {}", reason.into()),
+            Some(name),
+        )
+    }
+
     /// 503: the PLF model is still being trained or loaded.
     pub fn not_ready() -> Self {
         let mut e = Self::new(

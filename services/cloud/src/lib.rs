@@ -12,6 +12,7 @@
 //! graceful [`serve`]), [`api`] (handlers, validation, OpenAPI), [`error`]
 //! (the JSON error body), [`routes`] (speed profiles), [`metrics`] (Prometheus).
 
+pub mod admission;
 pub mod api;
 pub mod cache;
 pub mod config;

@@ -42,6 +42,10 @@ pub struct Metrics {
     /// Solves running on a worker now.
     pub solves_in_flight: Gauge,
     pub rejected_overload: Counter,
+    /// Plans refused at once because their solve would not finish before the deadline.
+    pub rejected_deadline: Counter,
+    /// Receding-mode solves dropped by their worker: the deadline passed while they waited.
+    pub dropped_late: Counter,
 }
 
 impl Default for Metrics {
@@ -71,6 +75,8 @@ impl Metrics {
             queue_depth: Gauge::default(),
             solves_in_flight: Gauge::default(),
             rejected_overload: Counter::default(),
+            rejected_deadline: Counter::default(),
+            dropped_late: Counter::default(),
             registry: Registry::default(),
         };
         registry.register(
@@ -133,6 +139,16 @@ impl Metrics {
             "rejected_overload",
             "Plans answered 503 because the solve queue was full",
             m.rejected_overload.clone(),
+        );
+        registry.register(
+            "rejected_deadline",
+            "Plans answered 503 at once because their solve would finish after the client's deadline",
+            m.rejected_deadline.clone(),
+        );
+        registry.register(
+            "dropped_late",
+            "Receding-mode solves not run because their deadline passed in the queue",
+            m.dropped_late.clone(),
         );
         Self { registry, ..m }
     }

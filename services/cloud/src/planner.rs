@@ -3,10 +3,11 @@
 //! previous rule.
 //!
 //! Compute discipline: every DP backward pass runs on a dedicated rayon pool, never on the
-//! async runtime's threads; the request awaits a oneshot. The number of solves pending or
-//! running is bounded by a semaphore: when it is full the request is refused at once (503 +
-//! Retry-After), never queued without limit. Roll-outs (a few ms) run on tokio's blocking
-//! pool, at most one per worker.
+//! async runtime's threads; the request awaits a oneshot. A solve is admitted only if it is
+//! expected to finish before the client's deadline ([`crate::admission`]), and the number
+//! pending or running is also capped (`queue_bound`, a memory bound): otherwise the request
+//! is refused at once (503 + Retry-After), never queued without limit. Roll-outs (a few ms)
+//! run on tokio's blocking pool, at most one per worker.
 //!
 //! Two modes answer the same response:
 //! * `shared`: the full-trip table of the request's bucketed condition comes from the
@@ -16,6 +17,7 @@
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
 use std::sync::{Arc, Mutex, RwLock};
+use std::time::Instant;
 
 use ems_api::{PlanResponse, PlanRule, PlfSource, RuleSource};
 use ems_dp::DpError;
@@ -25,6 +27,7 @@ use ems_plan::{
 };
 use tokio::sync::{oneshot, Semaphore};
 
+use crate::admission::Admission;
 use crate::cache::{TableCache, TableKey};
 use crate::config::Config;
 use crate::error::ApiError;
@@ -46,6 +49,10 @@ pub struct PlanJob {
     pub plf_source: PlfSource,
     pub plf_model: String,
     pub model_version: u64,
+    /// Send the whole horizon ([`ems_api::PlanRequest::full_horizon`]).
+    pub full_horizon: bool,
+    /// When the client stops waiting.
+    pub deadline: Instant,
 }
 
 /// Most remembered per-bus rules (a singular fit falls back to them).
@@ -120,6 +127,7 @@ pub struct Planner {
     queue_bound: usize,
     pool: Arc<rayon::ThreadPool>,
     permits: Arc<Semaphore>,
+    admission: Arc<Admission>,
     /// Roll-outs running at once (one per worker: more only adds contention).
     rollout_permits: Semaphore,
     cache: Arc<TableCache>,
@@ -151,6 +159,7 @@ impl Planner {
             queue_bound: config.queue_bound,
             pool: Arc::new(pool),
             permits: Arc::new(Semaphore::new(config.queue_bound)),
+            admission: Arc::new(Admission::new(config.worker_threads())),
             rollout_permits: Semaphore::new(config.worker_threads()),
             cache: Arc::new(TableCache::new(
                 config.cache_mb.saturating_mul(1024 * 1024),
@@ -177,21 +186,41 @@ impl Planner {
         self.pipeline.config().mode
     }
 
+    /// The deadline admission of the DP pool.
+    pub fn admission(&self) -> &Admission {
+        &self.admission
+    }
+
     /// The shared-table cache.
     pub fn cache(&self) -> &TableCache {
         &self.cache
     }
 
-    /// Runs `job` on the DP pool, holding a queue permit; refuses at once when the queue is full.
+    /// Runs `job` on the DP pool, holding a queue permit; refuses at once when the queue is
+    /// full or when the solve would not finish before `deadline`. With `drop_if_late` a job
+    /// whose deadline passed while it waited is not run at all (nobody waits for it).
     async fn on_pool<T: Send + 'static>(
         &self,
+        deadline: Instant,
+        drop_if_late: bool,
         job: impl FnOnce() -> Result<T, PlanError> + Send + 'static,
     ) -> Result<T, ApiError> {
+        let budget_s = deadline
+            .saturating_duration_since(Instant::now())
+            .as_secs_f64();
+        let ticket = match self.admission.try_admit(budget_s) {
+            Ok(t) => t,
+            Err(refusal) => {
+                self.metrics.rejected_deadline.inc();
+                return Err(ApiError::too_late(refusal, budget_s));
+            }
+        };
         let Ok(permit) = self.permits.clone().try_acquire_owned() else {
             self.metrics.rejected_overload.inc();
             return Err(ApiError::overloaded(self.queue_bound));
         };
         self.metrics.queue_depth.inc();
+        let admission = self.admission.clone();
         let (tx, rx) = oneshot::channel();
         let metrics = self.metrics.clone();
         let hook = self
@@ -200,21 +229,31 @@ impl Planner {
             .unwrap_or_else(|e| e.into_inner())
             .clone();
         self.pool.spawn(move || {
-            metrics.solves_in_flight.inc();
             if let Some(hook) = hook {
                 hook();
             }
-            let t0 = std::time::Instant::now();
+            if drop_if_late && Instant::now() >= deadline {
+                metrics.dropped_late.inc();
+                metrics.queue_depth.dec();
+                drop((permit, ticket));
+                let _ = tx.send(Ok(Err(Late)));
+                return;
+            }
+            metrics.solves_in_flight.inc();
+            let t0 = Instant::now();
             let out = std::panic::catch_unwind(AssertUnwindSafe(job));
-            metrics.dp_solve_s.observe(t0.elapsed().as_secs_f64());
+            let solve_s = t0.elapsed().as_secs_f64();
+            metrics.dp_solve_s.observe(solve_s);
             metrics.dp_solves.inc();
+            admission.record_solve(solve_s);
             metrics.solves_in_flight.dec();
             metrics.queue_depth.dec();
-            drop(permit);
-            let _ = tx.send(out);
+            drop((permit, ticket));
+            let _ = tx.send(out.map(Ok));
         });
         match rx.await {
-            Ok(Ok(r)) => r.map_err(plan_error),
+            Ok(Ok(Ok(r))) => r.map_err(plan_error),
+            Ok(Ok(Err(Late))) => Err(ApiError::deadline_in_queue()),
             Ok(Err(_)) => Err(ApiError::internal("the DP worker panicked")),
             Err(_) => Err(ApiError::internal("the DP worker vanished")),
         }
@@ -244,7 +283,7 @@ impl Planner {
             PlanningMode::Receding => {
                 let (pipeline, job2) = (self.pipeline.clone(), job.clone());
                 let planned = self
-                    .on_pool(move || {
+                    .on_pool(job.deadline, true, move || {
                         pipeline.plan(&input(&job2, previous_rule), TableSource::Receding)
                     })
                     .await?;
@@ -262,12 +301,16 @@ impl Planner {
     ) -> Result<crate::cache::Lookup, ApiError> {
         let (lo, hi) = self.soc_sc_range();
         let (key, condition) = self.buckets.key(job, (lo, hi));
-        let (this, route) = (self.clone(), job.route.clone());
+        let (this, route, deadline) = (self.clone(), job.route.clone(), job.deadline);
         self.cache
             .get_or_solve(key, move || async move {
                 let pipeline = this.pipeline.clone();
-                this.on_pool(move || pipeline.solve_full_trip(&route, condition))
-                    .await
+                // A shared table serves every later bus of its condition: solved even when
+                // the bus that asked first has stopped waiting.
+                this.on_pool(deadline, false, move || {
+                    pipeline.solve_full_trip(&route, condition)
+                })
+                .await
             })
             .await
     }
@@ -307,10 +350,14 @@ impl Planner {
                 plf_model: job.plf_model.clone(),
                 plf_source: job.plf_source,
                 table_reused,
+                full_horizon: job.full_horizon,
             },
         )
     }
 }
+
+/// A receding-mode job dropped by its worker: its deadline passed while it waited.
+struct Late;
 
 /// The pipeline's input for a job.
 fn input(job: &PlanJob, previous_rule: Option<PlanRule>) -> PlanInput<'_> {

@@ -17,6 +17,7 @@ use axum::Router;
 use hess_model::BusModel;
 use tokio::net::TcpListener;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
 
 use crate::api;
 use crate::config::Config;
@@ -118,6 +119,8 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route_layer(middleware::from_fn_with_state(state.metrics.clone(), track))
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(limit))
+        // gzip when the client accepts it (`Accept-Encoding`): a plan shrinks ~3×.
+        .layer(CompressionLayer::new())
         .layer(CatchPanicLayer::custom(panic_answer))
         .with_state(state)
 }

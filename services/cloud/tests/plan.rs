@@ -2,6 +2,7 @@
 
 mod common;
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use common::{plan_request, small_config, wait_until, SolveGate, TestServer};
@@ -17,25 +18,24 @@ fn floats(v: &Value, key: &str) -> Vec<f64> {
         .collect()
 }
 
-fn assert_valid_plan(v: &Value, expected_steps: usize) {
+/// Checks a plan's arrays: `expected_steps` samples, whole watts, the battery's exactly the
+/// difference of the other two; `soc_sc_ref` (one more sample) only when `with_soc`.
+fn assert_valid_plan(v: &Value, expected_steps: usize, with_soc: bool) {
     let dem = floats(v, "p_demand_ref_w");
     let bat = floats(v, "p_bat_ref_w");
     let sc = floats(v, "p_sc_ref_w");
-    let soc = floats(v, "soc_sc_ref");
     assert_eq!(dem.len(), expected_steps);
-    assert_eq!(
-        (bat.len(), sc.len(), soc.len()),
-        (dem.len(), dem.len(), dem.len() + 1)
-    );
+    assert_eq!((bat.len(), sc.len()), (dem.len(), dem.len()));
     for k in 0..dem.len() {
-        assert!(
-            (bat[k] + sc[k] - dem[k]).abs() <= 1e-6 * dem[k].abs().max(1.0),
-            "step {k}: {} + {} != {}",
-            bat[k],
-            sc[k],
-            dem[k]
-        );
+        assert_eq!(bat[k] + sc[k], dem[k], "step {k}");
+        assert_eq!((dem[k].fract(), sc[k].fract()), (0.0, 0.0), "step {k}");
     }
+    if !with_soc {
+        assert!(v.get("soc_sc_ref").is_none(), "soc_sc_ref sent unasked");
+        return;
+    }
+    let soc = floats(v, "soc_sc_ref");
+    assert_eq!(soc.len(), dem.len() + 1);
     for (k, s) in soc.iter().enumerate() {
         assert!(
             (0.50..=1.00).contains(s),
@@ -51,7 +51,8 @@ async fn a_plan_round_trip_balances_power_and_keeps_soc_sc_in_the_window() {
         .post("/v1/plan", &plan_request("bus-1", 100.7, 0.8))
         .await;
     assert_eq!(status, 200, "{v}");
-    assert_valid_plan(&v, 1200);
+    // What the controller reads: the 60 s of the plan's validity.
+    assert_valid_plan(&v, 60, false);
     assert_eq!(v["start_position_s"], 100.0);
     assert_eq!(v["valid_for_s"], 60.0);
     assert_eq!(v["dt_s"], 1.0);
@@ -70,12 +71,23 @@ async fn a_plan_round_trip_balances_power_and_keeps_soc_sc_in_the_window() {
         + c["penalty_usd"].as_f64().unwrap();
     assert!((sum - c["total_usd"].as_f64().unwrap()).abs() < 1e-9);
 
+    // The whole horizon on request, and the SOC_sc trajectory.
+    let mut full = plan_request("bus-1", 100.7, 0.8);
+    full["full_horizon"] = json!(true);
+    let (status, _, v) = srv.post("/v1/plan", &full).await;
+    assert_eq!(status, 200, "{v}");
+    assert_valid_plan(&v, 1200, true);
+
     // Near the trip's end the horizon is clipped.
     let (status, _, v) = srv
         .post("/v1/plan", &plan_request("bus-1", 1300.0, 0.8))
         .await;
     assert_eq!(status, 200, "{v}");
-    assert_valid_plan(&v, 14);
+    assert_valid_plan(&v, 14, false);
+    full["position_s"] = json!(1300.0);
+    let (status, _, v) = srv.post("/v1/plan", &full).await;
+    assert_eq!(status, 200, "{v}");
+    assert_valid_plan(&v, 14, true);
     srv.stop().await.unwrap();
 }
 
@@ -171,7 +183,7 @@ async fn a_new_neighbouring_condition_is_answered_at_once_and_solved_behind() {
     req["soh"] = json!(0.91);
     let (status, _, b) = srv.post("/v1/plan", &req).await;
     assert_eq!(status, 200, "{b}");
-    assert_valid_plan(&b, 1200);
+    assert_valid_plan(&b, 60, false);
     assert_eq!(b["solver"]["table_reused"], true);
     assert!(
         (b["solver"]["soh_planned"].as_f64().unwrap() - 0.9).abs() < 1e-9,
@@ -215,7 +227,7 @@ async fn receding_mode_answers_the_same_shape() {
         .post("/v1/plan", &plan_request("bus-1", 60.0, 0.75))
         .await;
     assert_eq!(status, 200, "{v}");
-    assert_valid_plan(&v, 1200);
+    assert_valid_plan(&v, 60, false);
     assert_eq!(v["solver"]["mode"], "receding");
     assert_eq!(v["solver"]["horizon_steps"], 1200);
     assert_eq!(v["solver"]["table_reused"], false);
@@ -270,6 +282,122 @@ async fn a_full_queue_answers_503_with_retry_after_at_once() {
         .contains("ems_rejected_overload_total 1"));
 }
 
+/// One worker, and one solve measured so admission knows the solve time; returns it, ms.
+async fn one_worker_with_a_measured_solve(mode: PlanningMode) -> (Arc<TestServer>, f64) {
+    let srv = Arc::new(
+        TestServer::start(Config {
+            workers: 1,
+            planning: mode,
+            ..small_config()
+        })
+        .await,
+    );
+    let (status, _, v) = srv.post("/v1/plan", &plan_request("bus-0", 0.0, 0.8)).await;
+    assert_eq!(status, 200, "{v}");
+    let solve_ms = srv.state.planner.admission().mean_solve_s().unwrap() * 1e3;
+    (srv, solve_ms)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_solve_that_would_finish_after_the_deadline_is_refused_at_once() {
+    let (srv, solve_ms) = one_worker_with_a_measured_solve(PlanningMode::Shared).await;
+    let gate = SolveGate::install_closed(&srv);
+    let s2 = srv.clone();
+    // Other charge-sustaining targets: no neighbouring table can answer them meanwhile.
+    let mut held_req = plan_request("bus-a", 0.0, 0.8);
+    held_req["soc_sc_target"] = json!(0.7);
+    let held = tokio::spawn(async move { s2.post("/v1/plan", &held_req).await });
+    wait_for_queue_depth(&srv, 1).await;
+    // One solve ahead on the one worker: this one would finish after 2 solve times, and
+    // the client waits at most one.
+    let mut req = plan_request("bus-b", 0.0, 0.8);
+    req["soc_sc_target"] = json!(0.6);
+    let deadline = format!("{}", solve_ms.floor().max(1.0));
+    let (status, headers, v) = srv.post_with_deadline("/v1/plan", &req, &deadline).await;
+    assert_eq!(status, 503, "{v}");
+    assert_eq!(v["error"]["code"], "overloaded");
+    assert!(v["error"]["message"].as_str().unwrap().contains("deadline"));
+    let retry: u32 = headers["retry-after"].to_str().unwrap().parse().unwrap();
+    assert!(retry >= 1);
+    // A client that waits long enough is queued behind the held one.
+    let s3 = srv.clone();
+    let queued =
+        tokio::spawn(async move { s3.post_with_deadline("/v1/plan", &req, "600000").await });
+    wait_for_queue_depth(&srv, 2).await;
+    gate.open();
+    assert_eq!(held.await.unwrap().0, 200);
+    assert_eq!(queued.await.unwrap().0, 200);
+    let text = srv.metrics_text().await;
+    assert!(text.contains("ems_rejected_deadline_total 1"), "{text}");
+    assert!(text.contains("ems_rejected_overload_total 0"), "{text}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_receding_solve_whose_client_gave_up_in_the_queue_is_not_run() {
+    let (srv, solve_ms) = one_worker_with_a_measured_solve(PlanningMode::Receding).await;
+    let gate = SolveGate::install_closed(&srv);
+    let s2 = srv.clone();
+    let held =
+        tokio::spawn(async move { s2.post("/v1/plan", &plan_request("bus-a", 10.0, 0.8)).await });
+    wait_for_queue_depth(&srv, 1).await;
+    // Admitted (two solve times fit in its deadline), then held past it behind the gate.
+    let deadline_ms = (2.0 * solve_ms).ceil() as u64 + 2000;
+    let (status, _, v) = srv
+        .post_with_deadline(
+            "/v1/plan",
+            &plan_request("bus-b", 20.0, 0.8),
+            &deadline_ms.to_string(),
+        )
+        .await;
+    assert_eq!(status, 504, "{v}");
+    gate.open();
+    assert_eq!(held.await.unwrap().0, 200);
+    wait_until("the late solve dropped", || {
+        srv.state.metrics.dropped_late.get() == 1
+    })
+    .await;
+    // The first request's solve and the held one's: the late one never ran.
+    assert_eq!(srv.state.metrics.dp_solves.get(), 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_malformed_deadline_header_is_a_400_naming_it() {
+    let srv = TestServer::start(small_config()).await;
+    for bad in ["soon", "0", "-5", "1.5"] {
+        let (status, _, v) = srv
+            .post_with_deadline("/v1/plan", &plan_request("bus-a", 0.0, 0.8), bad)
+            .await;
+        assert_eq!(status, 400, "{bad}: {v}");
+        assert_eq!(v["error"]["field"], ems_api::DEADLINE_HEADER, "{bad}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plans_are_gzipped_for_clients_that_accept_it() {
+    let srv = TestServer::start(small_config()).await;
+    let raw = reqwest::Client::builder().no_gzip().build().unwrap();
+    let r = raw
+        .post(srv.url("/v1/plan"))
+        .header("accept-encoding", "gzip")
+        .json(&plan_request("bus-a", 0.0, 0.8))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-encoding"], "gzip");
+    let gz = r.bytes().await.unwrap();
+    let (status, _, plain) = srv.post("/v1/plan", &plan_request("bus-a", 0.0, 0.8)).await;
+    assert_eq!(status, 200);
+    let plain_len = serde_json::to_vec(&plain).unwrap().len();
+    assert!(
+        gz.len() * 2 < plain_len,
+        "gzip {} bytes vs {plain_len} plain",
+        gz.len()
+    );
+    // A plan is what the controller reads, a few kB even without compression.
+    assert!(plain_len <= 8 * 1024, "{plain_len} bytes");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_passed_deadline_answers_504_json() {
     let srv = TestServer::start(Config {
@@ -313,7 +441,7 @@ async fn graceful_shutdown_finishes_the_plan_in_flight() {
     gate.open();
     let (status, v) = in_flight.await.unwrap();
     assert_eq!(status, 200, "{v}");
-    assert_valid_plan(&v, 1200);
+    assert_valid_plan(&v, 60, false);
     let handle = srv.handle.take().unwrap();
     tokio::time::timeout(Duration::from_secs(30), handle)
         .await
@@ -373,7 +501,7 @@ async fn replacing_a_route_invalidates_its_tables() {
     req["route_id"] = json!("loop-7");
     let (status, _, p) = srv.post("/v1/plan", &req).await;
     assert_eq!(status, 200, "{p}");
-    assert_valid_plan(&p, 399 - 5);
+    assert_valid_plan(&p, 60, false);
     assert_eq!(srv.state.metrics.dp_solves.get(), 1);
 
     // CSV replacement: version 2, and the next plan solves anew.
@@ -394,7 +522,7 @@ async fn replacing_a_route_invalidates_its_tables() {
     let (status, _, p) = srv.post("/v1/plan", &req).await;
     assert_eq!(status, 200);
     assert_eq!(p["solver"]["table_reused"], false);
-    assert_valid_plan(&p, 299 - 5);
+    assert_valid_plan(&p, 60, false);
     assert_eq!(srv.state.metrics.dp_solves.get(), 2);
 
     let (status, list) = srv.get("/v1/routes").await;

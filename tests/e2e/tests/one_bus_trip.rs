@@ -13,7 +13,7 @@ use ems_bus::{
     run_trip_recording, BusConfig, BusProbe, CloudClient, PlantState, Stats, TrafficParams,
 };
 use ems_e2e::{short_route, small_config, TestCloud, PREDICTED_PLF};
-use ems_plan::{BusState, PlanInput, Planner, Route, TableCondition, TableSource};
+use ems_plan::{BusState, PlanInput, PlanMeta, Planner, Route, TableCondition, TableSource};
 use ems_plant::Plant;
 use ems_trip::{LogicalTime, Replay, TripProbe, TripSpec};
 use hess_model::BusModel;
@@ -148,7 +148,21 @@ async fn a_bus_trip_over_http_is_the_simulated_trip_given_the_same_plans() {
             TableSource::Table(&table),
         )
         .unwrap();
-    assert_eq!(planned.plan.p_sc_w(), first.p_sc_ref_w);
-    assert_eq!(planned.plan.p_bat_w(), first.p_bat_ref_w);
+    // The same plan on the wire: the samples sent, at the wire's resolution.
+    let wire = planned.response(
+        &planner,
+        PlanMeta {
+            plan_id: first.plan_id.clone(),
+            issued_at: first.issued_at.clone(),
+            predicted_plf: first.predicted_plf,
+            plf_model: first.plf_model.clone(),
+            plf_source: first.plf_source,
+            table_reused: first.solver.table_reused,
+            full_horizon: false,
+        },
+    );
+    assert_eq!(wire.p_sc_ref_w, first.p_sc_ref_w);
+    assert_eq!(wire.p_bat_ref_w, first.p_bat_ref_w);
+    assert_eq!(wire.p_demand_ref_w, first.p_demand_ref_w);
     assert_eq!(planned.rule, first.rule);
 }

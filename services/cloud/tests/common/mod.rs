@@ -83,6 +83,27 @@ impl TestServer {
         (status, headers, v)
     }
 
+    /// `post` with the client's deadline header.
+    pub async fn post_with_deadline(
+        &self,
+        path: &str,
+        body: &Value,
+        deadline: &str,
+    ) -> (u16, reqwest::header::HeaderMap, Value) {
+        let r = self
+            .client
+            .post(self.url(path))
+            .header(ems_api::DEADLINE_HEADER, deadline)
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        let headers = r.headers().clone();
+        let v = r.json::<Value>().await.unwrap_or(Value::Null);
+        (status, headers, v)
+    }
+
     pub async fn get(&self, path: &str) -> (u16, Value) {
         let r = self.client.get(self.url(path)).send().await.unwrap();
         let status = r.status().as_u16();
