@@ -6,13 +6,16 @@
 //! SOH, battery SOC) falls in the same bucket, solved at the bucket's centre; a bus is then
 //! planned on a table up to half a bucket away from its own condition. For each dimension
 //! this runs the proposed strategy (shared mode, prediction exact) on tables solved at the
-//! trip's own condition and at offsets from it, and reports the settled cost lost. A bucket
+//! trip's own condition and at offsets from it, and reports the settled cost lost. The
+//! fourth dimension of the key, the charge-sustaining target (the SOC_sc a trip started
+//! with), is measured the same way. A bucket
 //! of width `w` costs at most the loss at `w/2`, so the widest width whose half-offset loses
 //! no more than the tolerance is the one to configure.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use ems_plan::TableBuckets;
 use ems_sim::{
     run_proposed_on_table, PlannerConfig, PlanningMode, Scenario, SimConfig, TableCondition,
 };
@@ -51,25 +54,34 @@ enum Dimension {
     Plf,
     Soh,
     SocBat,
+    /// The charge-sustaining target: the SOC_sc the trip started with.
+    SocScTarget,
 }
 
 impl Dimension {
-    const ALL: [Dimension; 3] = [Dimension::Plf, Dimension::Soh, Dimension::SocBat];
+    const ALL: [Dimension; 4] = [
+        Dimension::Plf,
+        Dimension::Soh,
+        Dimension::SocBat,
+        Dimension::SocScTarget,
+    ];
 
     fn name(self) -> &'static str {
         match self {
             Dimension::Plf => "plf",
             Dimension::Soh => "soh",
             Dimension::SocBat => "soc_bat",
+            Dimension::SocScTarget => "soc_sc_target",
         }
     }
 
     /// Conditions the loss is measured around (the others at the default trip's).
-    fn bases(self) -> [f64; 3] {
+    fn bases(self) -> &'static [f64] {
         match self {
-            Dimension::Plf => [0.2, 0.5, 0.9],
-            Dimension::Soh => [1.0, 0.7, 0.4],
-            Dimension::SocBat => [0.3, 0.6, 0.85],
+            Dimension::Plf => &[0.2, 0.5, 0.9],
+            Dimension::Soh => &[1.0, 0.98, 0.95, 0.9, 0.7, 0.4],
+            Dimension::SocBat => &[0.3, 0.6, 0.85],
+            Dimension::SocScTarget => &[0.65, 0.8, 0.9],
         }
     }
 
@@ -77,8 +89,9 @@ impl Dimension {
     fn offsets(self) -> &'static [f64] {
         match self {
             Dimension::Plf => &[0.005, 0.01, 0.02, 0.05, 0.1],
-            Dimension::Soh => &[0.01, 0.025, 0.05, 0.1, 0.2],
-            Dimension::SocBat => &[0.0125, 0.025, 0.05, 0.1],
+            Dimension::Soh => &[0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.2],
+            Dimension::SocBat => &[0.0125, 0.025, 0.05, 0.1, 0.2],
+            Dimension::SocScTarget => &[0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.2],
         }
     }
 
@@ -87,6 +100,7 @@ impl Dimension {
         match self {
             Dimension::Plf | Dimension::Soh => (0.0, 1.0),
             Dimension::SocBat => (0.1, 0.9),
+            Dimension::SocScTarget => (0.5, 0.99),
         }
     }
 
@@ -100,6 +114,7 @@ impl Dimension {
             }
             Dimension::Soh => s.soh = x,
             Dimension::SocBat => s.start.soc_bat = x,
+            Dimension::SocScTarget => s.start.soc_sc = x,
         }
         s
     }
@@ -111,6 +126,7 @@ impl Dimension {
             Dimension::Plf => &mut c.plf,
             Dimension::Soh => &mut c.soh,
             Dimension::SocBat => &mut c.soc_bat,
+            Dimension::SocScTarget => &mut c.soc_sc_target,
         };
         *v += by;
         (lo..=hi).contains(v).then_some(c)
@@ -125,6 +141,8 @@ struct OffsetLoss {
     max_loss_pct: f64,
     /// Mean loss, percent.
     mean_loss_pct: f64,
+    /// Largest loss around each base, percent (`None` where no shifted table is in range).
+    max_loss_pct_by_base: Vec<Option<f64>>,
     runs: usize,
 }
 
@@ -140,12 +158,50 @@ struct DimensionReport {
     recommended_width: Option<f64>,
 }
 
+/// One trip planned on its bucket's table under the default widths.
+#[derive(Debug, Clone, Serialize)]
+struct DefaultProbe {
+    dimension: Dimension,
+    /// The trip's value of the dimension.
+    value: f64,
+    /// The value the bucket's table was solved for.
+    centre: f64,
+    /// Settled cost lost against the trip's own table, percent.
+    loss_pct: f64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 struct Report {
     cycle: String,
     steps: usize,
     tolerance_pct: f64,
     dimensions: Vec<DimensionReport>,
+    /// The default widths (`ems_plan::TableBuckets::default()`) checked on trips off the
+    /// bucket centres: every dimension bucketed at once, as the cloud does.
+    default_buckets: TableBuckets,
+    default_probes: Vec<DefaultProbe>,
+    default_max_loss_pct: f64,
+}
+
+impl Dimension {
+    /// Trips off the default buckets' centres (new batteries among them).
+    fn probes(self) -> &'static [f64] {
+        match self {
+            Dimension::Plf => &[0.05, 0.15, 0.35, 0.55, 0.75, 0.95],
+            Dimension::Soh => &[1.0, 0.9995, 0.995, 0.98, 0.93, 0.85, 0.7, 0.5],
+            Dimension::SocBat => &[0.25, 0.5, 0.7, 0.9],
+            Dimension::SocScTarget => &[0.555, 0.574, 0.585, 0.62, 0.77, 0.87, 0.93],
+        }
+    }
+
+    fn value(self, c: &TableCondition) -> f64 {
+        match self {
+            Dimension::Plf => c.plf,
+            Dimension::Soh => c.soh,
+            Dimension::SocBat => c.soc_bat,
+            Dimension::SocScTarget => c.soc_sc_target,
+        }
+    }
 }
 
 pub fn run(args: BucketsArgs) -> Result<()> {
@@ -212,18 +268,29 @@ pub fn run(args: BucketsArgs) -> Result<()> {
             .collect::<Result<_>>()?;
         let mut losses = Vec::new();
         for &o in d.offsets() {
-            let pct: Vec<f64> = jobs
+            let by_base: Vec<(usize, f64)> = jobs
                 .iter()
                 .zip(&costs)
                 .filter(|((jd, _, _, jo), _)| *jd == d && jo.abs() == o)
                 .filter_map(|((_, b, _, _), c)| {
-                    c.map(|c| (c - base_cost_usd[*b]) / base_cost_usd[*b] * 100.0)
+                    c.map(|c| (*b, (c - base_cost_usd[*b]) / base_cost_usd[*b] * 100.0))
+                })
+                .collect();
+            let pct: Vec<f64> = by_base.iter().map(|&(_, p)| p).collect();
+            let max_loss_pct_by_base = (0..bases.len())
+                .map(|b| {
+                    by_base
+                        .iter()
+                        .filter(|&&(bb, _)| bb == b)
+                        .map(|&(_, p)| p)
+                        .reduce(f64::max)
                 })
                 .collect();
             losses.push(OffsetLoss {
                 offset: o,
                 max_loss_pct: pct.iter().copied().fold(f64::NEG_INFINITY, f64::max),
                 mean_loss_pct: pct.iter().sum::<f64>() / pct.len().max(1) as f64,
+                max_loss_pct_by_base,
                 runs: pct.len(),
             });
         }
@@ -240,11 +307,45 @@ pub fn run(args: BucketsArgs) -> Result<()> {
             recommended_width,
         });
     }
+    // The defaults, on trips between centres.
+    let buckets = TableBuckets::default();
+    let target_range = (
+        cfg.planner.dp.grid.soc_sc_min,
+        cfg.planner.dp.grid.soc_sc_max,
+    );
+    let probe_jobs: Vec<(Dimension, f64)> = Dimension::ALL
+        .iter()
+        .flat_map(|&d| d.probes().iter().map(move |&x| (d, x)))
+        .collect();
+    let default_probes: Vec<DefaultProbe> = probe_jobs
+        .par_iter()
+        .map(|&(d, x)| {
+            let trip = d.trip(&cycle, x);
+            let own = trip.condition(trip.predicted_plf);
+            let (_, centre) = buckets.bucket(own, target_range);
+            let cost =
+                |c| run_proposed_on_table(&model, &trip, &cfg, c).map(|r| r.trip.settled_usd);
+            let (own_usd, centre_usd) = (cost(own)?, cost(centre)?);
+            Ok(DefaultProbe {
+                dimension: d,
+                value: x,
+                centre: d.value(&centre),
+                loss_pct: (centre_usd - own_usd) / own_usd * 100.0,
+            })
+        })
+        .collect::<Result<_, ems_sim::SimError>>()?;
+    let default_max_loss_pct = default_probes
+        .iter()
+        .map(|p| p.loss_pct)
+        .fold(f64::NEG_INFINITY, f64::max);
     let report = Report {
         cycle: cycle.name().to_owned(),
         steps: cycle.steps(),
         tolerance_pct: args.tolerance_pct,
         dimensions,
+        default_buckets: buckets,
+        default_probes,
+        default_max_loss_pct,
     };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
@@ -265,13 +366,22 @@ pub fn run(args: BucketsArgs) -> Result<()> {
                 .collect::<Vec<_>>()
         );
         println!(
-            "{:>8} {:>14} {:>14} {:>5}",
+            "{:>8} {:>14} {:>14} {:>5}  max loss % around each base",
             "offset", "max loss %", "mean loss %", "runs"
         );
         for l in &d.losses {
+            let by_base: Vec<String> = l
+                .max_loss_pct_by_base
+                .iter()
+                .map(|p| p.map_or_else(|| "-".to_owned(), |p| format!("{p:.5}")))
+                .collect();
             println!(
-                "{:>8} {:>14.5} {:>14.5} {:>5}",
-                l.offset, l.max_loss_pct, l.mean_loss_pct, l.runs
+                "{:>8} {:>14.5} {:>14.5} {:>5}  {}",
+                l.offset,
+                l.max_loss_pct,
+                l.mean_loss_pct,
+                l.runs,
+                by_base.join(" / ")
             );
         }
         match d.recommended_width {
@@ -286,5 +396,33 @@ pub fn run(args: BucketsArgs) -> Result<()> {
             ),
         }
     }
+    let b = &report.default_buckets;
+    println!(
+        "\nDefault buckets (PLF {}, SOH {} in ln(1 - SOH), battery SOC {}, target {} ({} below {})), trips off the centres:",
+        b.plf, b.soh_wear_ln, b.soc_bat, b.soc_sc_target, ems_plan::FINE_TARGET_BUCKET, b.soc_sc_target_fine_below
+    );
+    println!(
+        "{:>14} {:>8} {:>10} {:>10}",
+        "dimension", "trip", "centre", "loss %"
+    );
+    for p in &report.default_probes {
+        println!(
+            "{:>14} {:>8} {:>10.5} {:>10.5}",
+            p.dimension.name(),
+            p.value,
+            p.centre,
+            p.loss_pct
+        );
+    }
+    println!(
+        "largest loss {:.5} % ({} the {} % tolerance)",
+        report.default_max_loss_pct,
+        if report.default_max_loss_pct <= report.tolerance_pct {
+            "within"
+        } else {
+            "OVER"
+        },
+        report.tolerance_pct
+    );
     Ok(())
 }

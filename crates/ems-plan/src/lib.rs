@@ -18,12 +18,14 @@
 //! place, [`Planned::response`], so a plan made in process and one received over HTTP are the
 //! same value.
 
+mod buckets;
 mod config;
 mod error;
 mod pipeline;
 mod route;
 mod rule;
 
+pub use buckets::{BucketKey, TableBuckets, FINE_TARGET_BUCKET, MIN_WEAR};
 pub use config::{PlannerConfig, MIN_DEMAND_STD_W};
 pub use ems_api::PlanningMode;
 pub use error::PlanError;

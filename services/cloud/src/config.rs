@@ -87,10 +87,13 @@ pub struct Config {
     pub soc_sc_target: f64,
     /// Width of a PLF bucket of the shared cache (fraction).
     pub plf_bucket: f64,
-    /// Width of an SOH bucket of the shared cache (fraction).
-    pub soh_bucket: f64,
+    /// Width of an SOH bucket of the shared cache, in ln(1 − SOH): buckets of equal
+    /// relative battery wear (see `ems_plan::TableBuckets`).
+    pub soh_wear_bucket: f64,
     /// Width of a battery-SOC bucket of the shared cache (fraction).
     pub soc_bat_bucket: f64,
+    /// Width of a charge-sustaining-target bucket of the shared cache (fraction of SOC_sc).
+    pub soc_sc_target_bucket: f64,
     /// Below this standard deviation of the horizon's demand, W, the rule fit is singular.
     pub min_demand_std_w: f64,
     /// Guard SOCs sent with the rule (§3.2.3).
@@ -118,9 +121,10 @@ impl Default for Config {
             max_route_samples: 4 * 3600 + 1,
             horizon_s: ems_api::PLAN_HORIZON_S,
             soc_sc_target: ems_api::DEFAULT_SOC_SC_TARGET,
-            plf_bucket: 0.02,
-            soh_bucket: 0.01,
-            soc_bat_bucket: 0.05,
+            plf_bucket: ems_plan::TableBuckets::default().plf,
+            soh_wear_bucket: ems_plan::TableBuckets::default().soh_wear_ln,
+            soc_bat_bucket: ems_plan::TableBuckets::default().soc_bat,
+            soc_sc_target_bucket: ems_plan::TableBuckets::default().soc_sc_target,
             min_demand_std_w: ems_plan::MIN_DEMAND_STD_W,
             rule_soc_sc_low: SocGuards::DEFAULT.soc_sc_low,
             rule_soc_sc_high: SocGuards::DEFAULT.soc_sc_high,
@@ -146,16 +150,9 @@ impl Config {
             self.max_route_samples >= 2,
             "max_route_samples must be >= 2"
         );
-        for (name, w) in [
-            ("plf_bucket", self.plf_bucket),
-            ("soh_bucket", self.soh_bucket),
-            ("soc_bat_bucket", self.soc_bat_bucket),
-        ] {
-            anyhow::ensure!(
-                w.is_finite() && w > 0.0 && w <= 1.0,
-                "{name} {w} must be in (0, 1]"
-            );
-        }
+        self.table_buckets()
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         let (lo, hi) = (planner.dp.grid.soc_sc_min, planner.dp.grid.soc_sc_max);
         anyhow::ensure!(
             self.soc_sc_target.is_finite() && (lo..=hi).contains(&self.soc_sc_target),
@@ -163,6 +160,17 @@ impl Config {
             self.soc_sc_target
         );
         Ok(())
+    }
+
+    /// The bucket widths of the shared cache's key.
+    pub fn table_buckets(&self) -> ems_plan::TableBuckets {
+        ems_plan::TableBuckets {
+            plf: self.plf_bucket,
+            soh_wear_ln: self.soh_wear_bucket,
+            soc_bat: self.soc_bat_bucket,
+            soc_sc_target: self.soc_sc_target_bucket,
+            ..ems_plan::TableBuckets::default()
+        }
     }
 
     /// The planning pipeline's settings: the paper's defaults with this config's grid,
@@ -258,15 +266,18 @@ pub struct Args {
     /// Planning horizon, s [default: 1200].
     #[arg(long, env = "EMS_HORIZON_S")]
     pub horizon_s: Option<usize>,
-    /// PLF bucket width of the shared cache [default: 0.02].
+    /// PLF bucket width of the shared cache [default: 0.1].
     #[arg(long, env = "EMS_PLF_BUCKET")]
     pub plf_bucket: Option<f64>,
-    /// SOH bucket width of the shared cache [default: 0.01].
-    #[arg(long, env = "EMS_SOH_BUCKET")]
-    pub soh_bucket: Option<f64>,
-    /// Battery-SOC bucket width of the shared cache [default: 0.05].
+    /// SOH bucket width of the shared cache, in ln(1 − SOH) [default: 0.8].
+    #[arg(long, env = "EMS_SOH_WEAR_BUCKET")]
+    pub soh_wear_bucket: Option<f64>,
+    /// Battery-SOC bucket width of the shared cache [default: 0.2].
     #[arg(long, env = "EMS_SOC_BAT_BUCKET")]
     pub soc_bat_bucket: Option<f64>,
+    /// Charge-sustaining-target bucket width of the shared cache [default: 0.05].
+    #[arg(long, env = "EMS_SOC_SC_TARGET_BUCKET")]
+    pub soc_sc_target_bucket: Option<f64>,
 }
 
 impl Args {
@@ -299,8 +310,9 @@ impl Args {
             max_route_samples,
             horizon_s,
             plf_bucket,
-            soh_bucket,
-            soc_bat_bucket
+            soh_wear_bucket,
+            soc_bat_bucket,
+            soc_sc_target_bucket
         );
         if self.data_dir.is_some() {
             c.data_dir = self.data_dir.clone();

@@ -22,8 +22,8 @@ use std::time::Instant;
 use ems_api::{PlanResponse, PlanRule, PlfSource, RuleSource};
 use ems_dp::DpError;
 use ems_plan::{
-    BusState, PlanError, PlanInput, PlanMeta, Planned, PlanningMode, Route, TableCondition,
-    TableSource,
+    BusState, PlanError, PlanInput, PlanMeta, Planned, PlanningMode, Route, TableBuckets,
+    TableCondition, TableSource,
 };
 use tokio::sync::{oneshot, Semaphore};
 
@@ -58,49 +58,32 @@ pub struct PlanJob {
 /// Most remembered per-bus rules (a singular fit falls back to them).
 const MAX_REMEMBERED_RULES: usize = 100_000;
 
-/// Width of a charge-sustaining-target bucket of the shared cache (fraction of SOC_sc):
-/// targets 0.5 % apart share a table.
-const TARGET_BUCKET: f64 = 0.01;
-
-/// Width-`w` bucket index of `x` and its centre.
-fn bucket(x: f64, w: f64) -> (i64, f64) {
-    let i = (x / w).round() as i64;
-    (i, i as f64 * w)
-}
-
-/// The bucket widths of the shared cache's key, fractions.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Buckets {
-    pub plf: f64,
-    pub soh: f64,
-    pub soc_bat: f64,
-}
-
-impl Buckets {
-    /// The key of a job's condition, and the condition its table is solved for (the bucket
-    /// centres).
-    fn key(&self, job: &PlanJob, target_range: (f64, f64)) -> (TableKey, TableCondition) {
-        let (plf_b, plf_c) = bucket(job.plf, self.plf);
-        let (soh_b, soh_c) = bucket(job.state.soh, self.soh);
-        let (bat_b, bat_c) = bucket(job.state.soc_bat, self.soc_bat);
-        let (tgt_b, tgt_c) = bucket(job.soc_sc_target, TARGET_BUCKET);
-        let key = TableKey {
-            route_id: job.route.id.clone(),
-            route_version: job.route.version,
-            plf_bucket: plf_b,
-            soh_bucket: soh_b,
-            soc_bat_bucket: bat_b,
-            soc_sc_target_bucket: tgt_b,
-            model_version: job.model_version,
-        };
-        let condition = TableCondition {
-            plf: plf_c.clamp(0.0, 1.0),
-            soh: soh_c.clamp(0.0, 1.0),
-            soc_bat: bat_c.clamp(0.0, 1.0),
-            soc_sc_target: tgt_c.clamp(target_range.0, target_range.1),
-        };
-        (key, condition)
-    }
+/// The key of a job's condition, and the condition its table is solved for (the bucket
+/// centres).
+fn table_key(
+    buckets: &TableBuckets,
+    job: &PlanJob,
+    target_range: (f64, f64),
+) -> (TableKey, TableCondition) {
+    let (b, condition) = buckets.bucket(
+        TableCondition {
+            plf: job.plf,
+            soh: job.state.soh,
+            soc_bat: job.state.soc_bat,
+            soc_sc_target: job.soc_sc_target,
+        },
+        target_range,
+    );
+    let key = TableKey {
+        route_id: job.route.id.clone(),
+        route_version: job.route.version,
+        plf_bucket: b.plf,
+        soh_bucket: b.soh,
+        soc_bat_bucket: b.soc_bat,
+        soc_sc_target_bucket: b.soc_sc_target,
+        model_version: job.model_version,
+    };
+    (key, condition)
 }
 
 fn plan_error(e: PlanError) -> ApiError {
@@ -123,7 +106,7 @@ pub type SolveHook = Arc<dyn Fn() + Send + Sync>;
 /// Plans, on a rayon pool, with a bounded queue and the shared-table cache.
 pub struct Planner {
     pipeline: Arc<ems_plan::Planner>,
-    buckets: Buckets,
+    buckets: TableBuckets,
     queue_bound: usize,
     pool: Arc<rayon::ThreadPool>,
     permits: Arc<Semaphore>,
@@ -151,11 +134,7 @@ impl Planner {
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(Self {
             pipeline: Arc::new(pipeline),
-            buckets: Buckets {
-                plf: config.plf_bucket,
-                soh: config.soh_bucket,
-                soc_bat: config.soc_bat_bucket,
-            },
+            buckets: config.table_buckets(),
             queue_bound: config.queue_bound,
             pool: Arc::new(pool),
             permits: Arc::new(Semaphore::new(config.queue_bound)),
@@ -300,7 +279,7 @@ impl Planner {
         job: &PlanJob,
     ) -> Result<crate::cache::Lookup, ApiError> {
         let (lo, hi) = self.soc_sc_range();
-        let (key, condition) = self.buckets.key(job, (lo, hi));
+        let (key, condition) = table_key(&self.buckets, job, (lo, hi));
         let (this, route, deadline) = (self.clone(), job.route.clone(), job.deadline);
         self.cache
             .get_or_solve(key, move || async move {
@@ -368,17 +347,5 @@ fn input(job: &PlanJob, previous_rule: Option<PlanRule>) -> PlanInput<'_> {
         soc_sc_target: job.soc_sc_target,
         plf: job.plf,
         previous_rule,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::bucket;
-
-    #[test]
-    fn buckets_round_to_the_nearest_centre() {
-        assert_eq!(bucket(0.535, 0.02).0, 27);
-        assert!((bucket(0.535, 0.02).1 - 0.54).abs() < 1e-12);
-        assert_eq!(bucket(1.0, 0.01).0, 100);
     }
 }
