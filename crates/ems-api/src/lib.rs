@@ -23,8 +23,13 @@ use utoipa::ToSchema;
 /// The path prefix of every versioned endpoint.
 pub const API_PREFIX: &str = "/v1";
 
-/// How long a plan is meant to be followed before the bus asks again, s (paper §3.2: re-planned every 60 s).
-pub const PLAN_VALID_FOR_S: f64 = 60.0;
+/// How often a bus asks for a new plan, s (paper §3.2: re-planned every 60 s).
+pub const PLAN_PERIOD_S: f64 = 60.0;
+
+/// How long a plan may be followed, s: the re-plan period plus half of it as grace, so a bus
+/// whose next answer is late (or lost once) keeps following a plan instead of falling back to
+/// its rule for the seconds the answer takes.
+pub const PLAN_VALID_FOR_S: f64 = 1.5 * PLAN_PERIOD_S;
 
 /// Default charge-sustaining SOC_sc target: the SOC_sc every trip starts at.
 pub const DEFAULT_SOC_SC_TARGET: f64 = hess_model::TRIP_START_SOC_SC;

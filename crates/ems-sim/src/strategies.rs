@@ -103,9 +103,11 @@ impl Scenario {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// The planning pipeline of the proposed strategy (DP grid, mode, horizon, re-plan
-    /// period `valid_for_s`, rule guards); the other strategies use its DP settings too.
+    /// The planning pipeline of the proposed strategy (DP grid, mode, horizon, plan
+    /// validity, rule guards); the other strategies use its DP settings too.
     pub planner: PlannerConfig,
+    /// How often the proposed strategy re-plans, s.
+    pub replan_period_s: f64,
     /// Power of the post-trip supercapacitor settlement, W.
     pub settle_power_w: f64,
     /// PLF at which the pure rule-based strategy's rule is extracted.
@@ -118,6 +120,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             planner: PlannerConfig::default(),
+            replan_period_s: ems_api::PLAN_PERIOD_S,
             settle_power_w: hess_model::SETTLEMENT_POWER_W,
             nominal_plf: 0.5,
             controller: ControllerConfig::default(),
@@ -319,6 +322,18 @@ fn check(scenario: &Scenario, cfg: &SimConfig) -> Result<(), SimError> {
             ),
         });
     }
+    // A re-plan period longer than a plan's validity would leave the trip on its rule
+    // between plans.
+    let period = cfg.replan_period_s;
+    if !(period.is_finite() && period >= cfg.planner.dp.dt_s && period <= cfg.planner.valid_for_s) {
+        return Err(SimError::BadScenario {
+            field: "replan_period_s",
+            reason: format!(
+                "{period} s must be at least one step and at most the plan validity {} s",
+                cfg.planner.valid_for_s
+            ),
+        });
+    }
     Ok(())
 }
 
@@ -377,7 +392,7 @@ fn run_proposed(
         first_step: 0,
         last_step: actual.len(),
         dt_s,
-        poll_every_steps: ((cfg.planner.valid_for_s / dt_s).round() as usize).max(1),
+        poll_every_steps: ((cfg.replan_period_s / dt_s).round() as usize).max(1),
         controller: cfg.controller.clone(),
     };
     let log = ems_trip::run_ready(ems_trip::drive(

@@ -2,6 +2,9 @@
 //! first version of the project computed on the bench's 1200 s synthetic route (true PLF 0.92,
 //! predicted 0.98) — before the planning pipeline and the trip loop were written once for
 //! the cloud, the bus and the simulator. A change of behaviour shows here first.
+//!
+//! The tolerance is 1e-7 of the cost since plans go over the wire at whole watts (the
+//! proposed strategy follows the wire plan): that moved these costs by ~1e-8.
 
 use ems_sim::{run_strategy, PlannerConfig, PlanningMode, Scenario, SimConfig, Strategy};
 use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
@@ -28,7 +31,7 @@ fn settled(mode: PlanningMode) -> f64 {
 
 fn assert_pinned(got: f64, pinned: f64) {
     assert!(
-        (got - pinned).abs() <= 1e-9 * pinned.abs(),
+        (got - pinned).abs() <= 1e-7 * pinned.abs(),
         "settled {got:.15} USD, pinned {pinned:.15} USD"
     );
 }

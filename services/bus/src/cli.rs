@@ -174,6 +174,10 @@ pub struct FleetArgs {
     /// A real bus never waits; a load test measures real time: leave it off there.
     #[arg(long)]
     pub logical_time: bool,
+    /// Battery states of health to draw each bus's from, e.g. `1,0.95,0.9,0.8,0.7`
+    /// (a mixed-age fleet) [default: 1,0.95,0.9].
+    #[arg(long, value_name = "X,...", env = "EMS_SOH_CHOICES", value_delimiter = ',', value_parser = fraction)]
+    pub soh_choices: Vec<f64>,
 }
 
 impl RunArgs {
@@ -230,6 +234,9 @@ impl FleetArgs {
         };
         cfg.bus.request_timeout_ms = self.request_timeout_ms;
         cfg.bus.wait_for_plans = self.logical_time;
+        if !self.soh_choices.is_empty() {
+            cfg.variation.soh_choices = self.soh_choices.clone();
+        }
         if self.no_traffic {
             cfg.bus.traffic = TrafficParams::none();
         }

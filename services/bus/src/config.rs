@@ -76,7 +76,7 @@ impl Default for BusConfig {
             soh: 1.0,
             start_position_s: 0,
             max_duration_s: None,
-            poll_period_s: ems_api::PLAN_VALID_FOR_S,
+            poll_period_s: ems_api::PLAN_PERIOD_S,
             plan_grace_s: 0.5,
             wait_for_plans: false,
             request_timeout_ms: 2_000,

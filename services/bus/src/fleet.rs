@@ -108,7 +108,7 @@ impl Default for FleetConfig {
             time_scale: 10.0,
             duration_s: 600.0,
             seed: 1,
-            stagger_s: ems_api::PLAN_VALID_FOR_S,
+            stagger_s: ems_api::PLAN_PERIOD_S,
             variation: FleetVariation::default(),
             bus: BusConfig::default(),
             progress: true,

@@ -71,7 +71,7 @@ pub struct Config {
     pub cache_mb: usize,
     /// DP worker threads (rayon pool); 0 = one per core.
     pub workers: usize,
-    /// Most DP solves pending or running at once; beyond it plans get 503.
+    /// Most DP solves pending or running at once (a memory bound); beyond it plans get 503.
     pub queue_bound: usize,
     /// Deadline of one request, ms.
     pub request_timeout_ms: u64,
@@ -114,7 +114,7 @@ impl Default for Config {
             control_levels: 201,
             cache_mb: 512,
             workers: 0,
-            queue_bound: 32,
+            queue_bound: 256,
             request_timeout_ms: 10_000,
             planning: PlanningMode::Shared,
             body_limit_bytes: 4 * 1024 * 1024,
@@ -248,7 +248,8 @@ pub struct Args {
     /// DP worker threads, 0 = one per core [default: 0].
     #[arg(long, env = "EMS_WORKERS")]
     pub workers: Option<usize>,
-    /// Most DP solves pending or running; beyond it plans get 503 + Retry-After [default: 32].
+    /// Most DP solves pending or running (a memory bound; the deadline admission refuses a
+    /// solve that would finish too late before it) [default: 256].
     #[arg(long, env = "EMS_QUEUE_BOUND")]
     pub queue_bound: Option<usize>,
     /// Deadline of one request, ms [default: 10000].

@@ -51,10 +51,10 @@ async fn a_plan_round_trip_balances_power_and_keeps_soc_sc_in_the_window() {
         .post("/v1/plan", &plan_request("bus-1", 100.7, 0.8))
         .await;
     assert_eq!(status, 200, "{v}");
-    // What the controller reads: the 60 s of the plan's validity.
-    assert_valid_plan(&v, 60, false);
+    // What the controller reads: the 90 s of the plan's validity.
+    assert_valid_plan(&v, 90, false);
     assert_eq!(v["start_position_s"], 100.0);
-    assert_eq!(v["valid_for_s"], 60.0);
+    assert_eq!(v["valid_for_s"], 90.0);
     assert_eq!(v["dt_s"], 1.0);
     assert_eq!(v["predicted_plf"], 0.5);
     assert_eq!(v["plf_source"], "predicted");
@@ -184,7 +184,7 @@ async fn a_new_neighbouring_condition_is_answered_at_once_and_solved_behind() {
     req["soh"] = json!(0.5);
     let (status, _, b) = srv.post("/v1/plan", &req).await;
     assert_eq!(status, 200, "{b}");
-    assert_valid_plan(&b, 60, false);
+    assert_valid_plan(&b, 90, false);
     assert_eq!(b["solver"]["table_reused"], true);
     assert_eq!(
         b["solver"]["soh_planned"].as_f64().unwrap(),
@@ -231,7 +231,7 @@ async fn receding_mode_answers_the_same_shape() {
         .post("/v1/plan", &plan_request("bus-1", 60.0, 0.75))
         .await;
     assert_eq!(status, 200, "{v}");
-    assert_valid_plan(&v, 60, false);
+    assert_valid_plan(&v, 90, false);
     assert_eq!(v["solver"]["mode"], "receding");
     assert_eq!(v["solver"]["horizon_steps"], 1200);
     assert_eq!(v["solver"]["table_reused"], false);
@@ -445,7 +445,7 @@ async fn graceful_shutdown_finishes_the_plan_in_flight() {
     gate.open();
     let (status, v) = in_flight.await.unwrap();
     assert_eq!(status, 200, "{v}");
-    assert_valid_plan(&v, 60, false);
+    assert_valid_plan(&v, 90, false);
     let handle = srv.handle.take().unwrap();
     tokio::time::timeout(Duration::from_secs(30), handle)
         .await
@@ -505,7 +505,7 @@ async fn replacing_a_route_invalidates_its_tables() {
     req["route_id"] = json!("loop-7");
     let (status, _, p) = srv.post("/v1/plan", &req).await;
     assert_eq!(status, 200, "{p}");
-    assert_valid_plan(&p, 60, false);
+    assert_valid_plan(&p, 90, false);
     assert_eq!(srv.state.metrics.dp_solves.get(), 1);
 
     // CSV replacement: version 2, and the next plan solves anew.
@@ -526,7 +526,7 @@ async fn replacing_a_route_invalidates_its_tables() {
     let (status, _, p) = srv.post("/v1/plan", &req).await;
     assert_eq!(status, 200);
     assert_eq!(p["solver"]["table_reused"], false);
-    assert_valid_plan(&p, 60, false);
+    assert_valid_plan(&p, 90, false);
     assert_eq!(srv.state.metrics.dp_solves.get(), 2);
 
     let (status, list) = srv.get("/v1/routes").await;

@@ -84,7 +84,8 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
             "bus {i} got a plan from a stopped cloud: stop {stop}, restart {restart}, {:?}",
             r.log.plans_installed_at_s
         );
-        // The last plan expired during the outage: the pure rule ran from then until the restart.
+        // The last plan expired during the outage (it is valid for PLAN_VALID_FOR_S from its
+        // poll): the pure rule ran from then until the restart.
         let in_fallback_at_restart = r
             .log
             .fallback_spans_s
@@ -96,7 +97,7 @@ async fn buses_ride_out_a_cloud_restart_on_the_pure_rule() {
             r.log.fallback_spans_s
         );
         assert!(
-            r.log.fallback_s >= restart - stop - POLL_S - MARGIN_S,
+            r.log.fallback_s >= restart - stop - ems_api::PLAN_VALID_FOR_S - MARGIN_S,
             "bus {i}: {} s of fallback only",
             r.log.fallback_s
         );
