@@ -215,6 +215,10 @@ pub struct PlanResponse {
     pub plan_id: String,
     /// When the plan was made, RFC 3339 (UTC).
     pub issued_at: String,
+    /// Version of the route the plan was computed for (`RouteSummary::version`): a bus
+    /// driving another version of the profile refuses the plan rather than being re-planned
+    /// for a route it does not drive.
+    pub route_version: u64,
     /// How long to follow it before asking again, s.
     pub valid_for_s: f64,
     /// Step of every array, s.

@@ -81,6 +81,8 @@ pub struct PlanInput<'a> {
 pub struct Planned {
     /// Trip step of the plan's first element (a receding table's step 0 is this step).
     pub start_step: usize,
+    /// Version of the route planned on ([`Route::version`]).
+    pub route_version: u64,
     /// The optimal trajectory from the bus's state.
     pub plan: Plan,
     /// The onboard rule; `None` only when the fit was singular and no previous rule exists.
@@ -291,6 +293,7 @@ impl Planner {
         };
         Planned {
             start_step: input.start_step,
+            route_version: input.route.version,
             plan,
             rule,
             rule_source,
@@ -326,6 +329,7 @@ impl Planned {
         PlanResponse {
             plan_id: meta.plan_id,
             issued_at: meta.issued_at,
+            route_version: self.route_version,
             valid_for_s: planner.config.valid_for_s,
             dt_s,
             start_position_s: self.start_step as f64 * dt_s,
