@@ -5,7 +5,8 @@
 //! the two concepts the cloud and the vehicle must agree on from the crates that define them
 //! (the onboard [`Rule`] with its [`SocGuards`], and the cost split [`StageCost`]) instead of
 //! copying them, and converts a plan into the controller's [`Reference`] in one place
-//! ([`PlanResponse::to_reference`]). With the `openapi` feature every type also derives
+//! ([`PlanResponse::to_reference`], and [`PlanResponse::to_offer`] for the vehicle's
+//! acceptance check). With the `openapi` feature every type also derives
 //! `utoipa::ToSchema`, so the cloud can generate its OpenAPI document from the same
 //! definitions the bus compiles against.
 //!
@@ -15,7 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
-pub use ems_onboard::{Reference, Rule, SocGuards};
+pub use ems_onboard::{PlanOffer, Reference, Rule, SocGuards};
 pub use hess_model::StageCost;
 #[cfg(feature = "openapi")]
 use utoipa::ToSchema;
@@ -263,6 +264,16 @@ impl PlanResponse {
             p_bat_ref_w: self.p_bat_ref_w.clone(),
             p_sc_ref_w: self.p_sc_ref_w.clone(),
             rule: self.rule.map(|r| r.rule),
+        }
+    }
+
+    /// The plan as the vehicle's acceptance check sees it ([`ems_onboard::PlanEnvelope::check`]):
+    /// the reference, the planned SOC_sc trajectory and the guards the rule was planned with.
+    pub fn to_offer(&self) -> PlanOffer<'_> {
+        PlanOffer {
+            reference: self.to_reference(),
+            soc_sc_ref: Some(&self.soc_sc_ref),
+            guards: self.rule.map(|r| r.guards),
         }
     }
 }

@@ -20,19 +20,25 @@ pub struct Rule {
 }
 
 impl Rule {
-    /// The built-in rule used before any rule has been received: `slope = 0.5`,
-    /// `intercept_w = 0`.
+    /// The built-in rule, used while no plan has brought a rule: the rule the cloud's DP
+    /// yields at PLF 0.5 on the reference route — the paper's pure rule-based strategy
+    /// (§4.5), `P_sc = 0.9554 · P_demand − 26.25 kW`.
     ///
-    /// Why these values: with no plan the controller knows neither the route nor the load, so
-    /// it picks the most neutral split that still protects the battery. An even split halves
-    /// the battery's C-rate peaks compared with battery-only operation, and a zero intercept
-    /// means the SC neither drains into nor fills from the battery while the bus stands
-    /// (`P_demand = 0` gives `P_sc = 0`), so the SOC_sc the trip starts with is not wasted
-    /// before the first plan arrives. The SOC guards keep the SC in its window whatever the
-    /// slope. The first reference (normally within the first minute) replaces this rule.
+    /// Where it comes from: `ems_sim::nominal_rule` — a full-trip DP on the embedded
+    /// synthetic route (`DriveCycle::synthetic` with default parameters, 1314 s), default bus,
+    /// new battery, from SOC_bat 0.60 / SOC_sc 0.80, at the nominal PLF 0.5, and the
+    /// least-squares fit of its `P_sc` against `P_demand` (`ems_plan::fit_rule`). The fit gave
+    /// slope 0.955441, intercept −26 251.2 W; the test `built_in_rule_is_still_the_dp_rule`
+    /// (crates/ems-sim/tests) recomputes it and fails if the constant drifts from it.
+    ///
+    /// Why this one: with no plan the bus knows neither the route nor the load; the DP's rule
+    /// at the middle load is the best single fixed rule the project has (the paper's baseline).
+    /// A neutral split such as 0.5 · P_demand does not sustain SOC_sc (it drains the SC to
+    /// its floor and costs 60 % more). With [`ControllerConfig::fallback_sustain_w_per_soc`]
+    /// the fallback also holds its charge at other loads.
     pub const DEFAULT: Rule = Rule {
-        slope: 0.5,
-        intercept_w: 0.0,
+        slope: 0.9554,
+        intercept_w: -26_251.0,
     };
 
     /// The rule's SC power for a demand, W: `slope · p_demand_w + intercept_w`.
@@ -113,6 +119,15 @@ pub struct ControllerConfig {
     pub guards: SocGuards,
     /// Rule used when no rule was ever received (default [`Rule::DEFAULT`], see there why).
     pub default_rule: Rule,
+    /// Charge-sustaining correction of the pure-rule *fallback*, W per unit of SOC_sc
+    /// (default [`ControllerConfig::FALLBACK_SUSTAIN_W_PER_SOC`]; 0 turns it off): while no
+    /// plan is followed and a SOC_sc target is set
+    /// ([`crate::OnboardController::set_soc_sc_target`]), the rule's intercept is raised by
+    /// `fallback_sustain_w_per_soc · (SOC_sc − target)`, so a bus that never hears from the
+    /// cloud drifts back towards the SOC_sc it is settled to instead of wherever the rule's
+    /// bias takes it. The stand-alone rule-based strategy ([`crate::pure_rule`]) is not
+    /// corrected.
+    pub fallback_sustain_w_per_soc: f64,
 }
 
 impl Default for ControllerConfig {
@@ -120,16 +135,34 @@ impl Default for ControllerConfig {
         ControllerConfig {
             guards: SocGuards::DEFAULT,
             default_rule: Rule::DEFAULT,
+            fallback_sustain_w_per_soc: Self::FALLBACK_SUSTAIN_W_PER_SOC,
         }
     }
 }
 
 impl ControllerConfig {
-    /// Checks the guards (see [`SocGuards::validate`]) and a finite default rule.
+    /// Default of [`ControllerConfig::fallback_sustain_w_per_soc`], W per unit of SOC_sc.
+    ///
+    /// Why this value: 2e5 W per unit of SOC is 2 kW per percentage point, so 10 points away
+    /// from the target shift the SC's share at standstill by 20 kW, the order of the built-in
+    /// rule's own intercept (−26 kW): the correction refills a deficit over minutes of driving
+    /// rather than in one stop, and is gone as soon as a plan is followed. Measured on the
+    /// reference route with the built-in rule (README, "Trusting no plan"): without it a
+    /// no-cloud trip at PLF 0.92 ends 17 points below its start (0.80 → 0.63); with 1e5 within
+    /// 6 points, with 2e5 within 4 points at every PLF 0..1, at a settled cost between 9 %
+    /// below and 0.6 % above the pure rule-based strategy; 4e5 overshoots (up to 3.5 % dearer).
+    pub const FALLBACK_SUSTAIN_W_PER_SOC: f64 = 2e5;
+
+    /// Checks the guards (see [`SocGuards::validate`]), a finite default rule and a finite,
+    /// non-negative sustain gain.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.guards.validate()?;
         if !self.default_rule.is_finite() {
             return Err(ConfigError::NonFiniteDefaultRule(self.default_rule));
+        }
+        let k = self.fallback_sustain_w_per_soc;
+        if !(k.is_finite() && k >= 0.0) {
+            return Err(ConfigError::BadSustainGain(k));
         }
         Ok(())
     }
@@ -154,6 +187,10 @@ pub enum ConfigError {
     },
     /// The default rule has a non-finite coefficient.
     NonFiniteDefaultRule(Rule),
+    /// `fallback_sustain_w_per_soc` is negative or not finite.
+    BadSustainGain(f64),
+    /// A SOC_sc target is not a fraction in `[0, 1]`.
+    BadSocTarget(f64),
 }
 
 impl fmt::Display for ConfigError {
@@ -181,6 +218,15 @@ impl fmt::Display for ConfigError {
                  and intercept_w = {}",
                 rule.slope, rule.intercept_w
             ),
+            ConfigError::BadSustainGain(k) => write!(
+                f,
+                "controller config: fallback_sustain_w_per_soc = {k}, expected a finite gain \
+                 >= 0 W per unit of SOC"
+            ),
+            ConfigError::BadSocTarget(x) => write!(
+                f,
+                "controller: SOC_sc target {x}, expected a SOC fraction in [0, 1]"
+            ),
         }
     }
 }
@@ -198,6 +244,16 @@ mod tests {
         assert_eq!(cfg.guards.soc_sc_high, 0.99);
         assert_eq!(cfg.default_rule, Rule::DEFAULT);
         assert_eq!(cfg.validate(), Ok(()));
+        for k in [-1.0, f64::NAN, f64::INFINITY] {
+            let bad = ControllerConfig {
+                fallback_sustain_w_per_soc: k,
+                ..ControllerConfig::default()
+            };
+            assert!(
+                matches!(bad.validate(), Err(ConfigError::BadSustainGain(_))),
+                "{k}"
+            );
+        }
     }
 
     #[test]

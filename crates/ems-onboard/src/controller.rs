@@ -1,6 +1,7 @@
 //! The stateful onboard controller: holds the latest plan and rule, picks the law each second.
 
 use crate::config::{ConfigError, ControllerConfig, Rule};
+use crate::envelope::{PlanEnvelope, PlanOffer};
 use crate::limits::PowerLimits;
 use crate::reference::{Reference, ReferenceError};
 use crate::split::{follow_reference, pure_rule_because, FallbackReason, Split};
@@ -16,6 +17,27 @@ pub struct OnboardController {
     config: ControllerConfig,
     reference: Option<Reference>,
     received_rule: Option<Rule>,
+    soc_sc_target: Option<f64>,
+}
+
+/// Where the rule of the pure-rule fallback comes from ([`OnboardController::rule_origin`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RuleOrigin {
+    /// The last plan that brought a rule.
+    Received,
+    /// [`ControllerConfig::default_rule`]: no plan brought a rule yet.
+    BuiltIn,
+}
+
+impl RuleOrigin {
+    /// For log lines: "the last rule received" or "the built-in rule".
+    pub fn describe(self) -> &'static str {
+        match self {
+            RuleOrigin::Received => "the last rule received",
+            RuleOrigin::BuiltIn => "the built-in rule",
+        }
+    }
 }
 
 impl OnboardController {
@@ -26,19 +48,55 @@ impl OnboardController {
             config,
             reference: None,
             received_rule: None,
+            soc_sc_target: None,
         })
     }
 
+    /// Sets the SOC_sc the trip is settled to (fraction in `[0, 1]`): the pure-rule fallback
+    /// corrects its intercept towards it
+    /// ([`ControllerConfig::fallback_sustain_w_per_soc`]). Without a target it does not.
+    pub fn set_soc_sc_target(&mut self, soc_sc_target: f64) -> Result<(), ConfigError> {
+        if !(0.0..=1.0).contains(&soc_sc_target) {
+            return Err(ConfigError::BadSocTarget(soc_sc_target));
+        }
+        self.soc_sc_target = Some(soc_sc_target);
+        Ok(())
+    }
+
+    /// The SOC_sc target set with [`Self::set_soc_sc_target`].
+    pub fn soc_sc_target(&self) -> Option<f64> {
+        self.soc_sc_target
+    }
+
+    /// Checks a received plan against this bus's `envelope` at controller time `now_s` (s)
+    /// and installs it if it passes ([`PlanEnvelope::check`]): the way a plan from outside
+    /// the vehicle gets in. A refused plan leaves the old plan and rule in force.
+    pub fn offer(
+        &mut self,
+        offer: PlanOffer<'_>,
+        envelope: &PlanEnvelope,
+        now_s: f64,
+    ) -> Result<(), ReferenceError> {
+        envelope.check(&offer, now_s)?;
+        self.install(offer.reference);
+        Ok(())
+    }
+
     /// Installs a new plan, replacing the old one, and remembers its rule as the last rule
-    /// received. An invalid plan (see [`Reference::validate`]) is rejected and the old plan
-    /// and rule are kept.
+    /// received, checking only its structure ([`Reference::validate`]): for plans from a
+    /// source the caller trusts. Plans from the cloud go through [`Self::offer`]. An invalid
+    /// plan is rejected and the old plan and rule are kept.
     pub fn install_reference(&mut self, reference: Reference) -> Result<(), ReferenceError> {
         reference.validate()?;
+        self.install(reference);
+        Ok(())
+    }
+
+    fn install(&mut self, reference: Reference) {
         if let Some(rule) = reference.rule {
             self.received_rule = Some(rule);
         }
         self.reference = Some(reference);
-        Ok(())
     }
 
     /// One control step.
@@ -76,11 +134,26 @@ impl OnboardController {
         pure_rule_because(
             fallback,
             p_demand_w,
-            self.last_rule(),
+            self.fallback_rule(soc_sc),
             soc_sc,
             &self.config,
             limits,
         )
+    }
+
+    /// The rule the fallback applies at `soc_sc`: [`Self::last_rule`] with the sustaining
+    /// correction of its intercept, if a target is set. A non-finite SOC leaves the rule as
+    /// it is (the law then runs battery-only anyway).
+    fn fallback_rule(&self, soc_sc: f64) -> Rule {
+        let rule = self.last_rule();
+        let k = self.config.fallback_sustain_w_per_soc;
+        match self.soc_sc_target {
+            Some(target) if k > 0.0 && soc_sc.is_finite() => Rule {
+                intercept_w: rule.intercept_w + k * (soc_sc - target),
+                ..rule
+            },
+            _ => rule,
+        }
     }
 
     /// The rule the pure-rule fallback uses now: the last one received, else the default rule.
@@ -92,6 +165,15 @@ impl OnboardController {
     /// built-in one).
     pub fn has_received_rule(&self) -> bool {
         self.received_rule.is_some()
+    }
+
+    /// Where [`Self::last_rule`] comes from.
+    pub fn rule_origin(&self) -> RuleOrigin {
+        if self.has_received_rule() {
+            RuleOrigin::Received
+        } else {
+            RuleOrigin::BuiltIn
+        }
     }
 
     /// True if the installed plan covers `now_s` (see [`Reference::index_at`]).
@@ -140,16 +222,26 @@ mod tests {
         }
     }
 
+    /// A built-in rule with round numbers for the tests: `0.5 · P_demand`.
+    const BUILT_IN: Rule = Rule {
+        slope: 0.5,
+        intercept_w: 0.0,
+    };
+
     fn controller() -> OnboardController {
-        OnboardController::new(ControllerConfig::default()).unwrap()
+        OnboardController::new(ControllerConfig {
+            default_rule: BUILT_IN,
+            ..ControllerConfig::default()
+        })
+        .unwrap()
     }
 
     #[test]
     fn without_any_plan_the_default_rule_is_used() {
         let mut ctl = controller();
-        assert_eq!(ctl.last_rule(), Rule::DEFAULT);
+        assert_eq!(ctl.last_rule(), BUILT_IN);
         assert!(!ctl.has_valid_reference(0.0));
-        // Default rule 0.5·P + 0: 100 kW → SC 50 kW, battery 50 kW.
+        // Built-in rule 0.5·P + 0: 100 kW → SC 50 kW, battery 50 kW.
         let s = ctl.step(0.0, 100_000.0, 0.8, &wide());
         assert_eq!(s.mode, Mode::PureRule(FallbackReason::NoPlan));
         assert_eq!((s.p_bat_w, s.p_sc_w), (50_000.0, 50_000.0));
@@ -225,7 +317,7 @@ mod tests {
         let mut bad = plan();
         bad.dt_s = 0.0;
         assert!(ctl.install_reference(bad).is_err());
-        assert_eq!(ctl.last_rule(), Rule::DEFAULT);
+        assert_eq!(ctl.last_rule(), BUILT_IN);
         let s = ctl.step(11.0, 100_000.0, 0.8, &wide());
         assert_eq!(s.mode, Mode::PureRule(FallbackReason::NoPlan));
     }
@@ -259,7 +351,7 @@ mod tests {
         bare.rule = None;
         ctl.install_reference(bare.clone()).unwrap();
         assert!(!ctl.has_received_rule(), "no rule came with the plan");
-        assert_eq!(ctl.last_rule(), Rule::DEFAULT);
+        assert_eq!(ctl.last_rule(), BUILT_IN);
         // Following with the built-in slope 0.5: ΔP = +20 kW → SC 60 + 10 = 70 kW.
         let s = ctl.step(11.0, 120_000.0, 0.8, &wide());
         assert_eq!((s.mode, s.p_sc_w), (Mode::FollowReference, 70_000.0));
@@ -303,5 +395,121 @@ mod tests {
             ..ControllerConfig::default()
         };
         assert!(OnboardController::new(cfg).is_err());
+    }
+    /// Envelope wide enough for [`plan`], at 1 Hz, trip over 0..100 s.
+    fn envelope() -> PlanEnvelope {
+        PlanEnvelope {
+            p_bat_min_w: -300_000.0,
+            p_bat_max_w: 800_000.0,
+            p_sc_min_w: -450_000.0,
+            p_sc_max_w: 450_000.0,
+            soc_sc_min: 0.5,
+            soc_sc_max: 0.99,
+            dt_s: 1.0,
+            position_min_s: 0.0,
+            position_max_s: Some(100.0),
+            tolerances: Default::default(),
+        }
+    }
+
+    fn offered(reference: Reference) -> PlanOffer<'static> {
+        PlanOffer {
+            reference,
+            soc_sc_ref: None,
+            guards: None,
+        }
+    }
+
+    #[test]
+    fn an_offered_plan_is_installed_only_if_it_passes_the_check() {
+        let mut ctl = controller();
+        ctl.offer(offered(plan()), &envelope(), 10.0).unwrap();
+        assert_eq!(ctl.reference(), Some(&plan()));
+        let mut absurd = plan();
+        absurd.p_sc_ref_w = vec![1e308; 3];
+        absurd.rule = Some(Rule {
+            slope: 1e9,
+            intercept_w: 0.0,
+        });
+        let err = ctl.offer(offered(absurd), &envelope(), 10.0).unwrap_err();
+        assert_eq!(err.reason(), "sc_power_out_of_range");
+        // The old plan and its rule stay in force.
+        assert_eq!(ctl.reference(), Some(&plan()));
+        assert_eq!(ctl.last_rule(), PLAN_RULE);
+    }
+
+    #[test]
+    fn an_absurd_first_plan_leaves_the_built_in_rule() {
+        let mut ctl = controller();
+        let mut absurd = plan();
+        absurd.rule = Some(Rule {
+            slope: -50.0,
+            intercept_w: -5e6,
+        });
+        assert!(ctl.offer(offered(absurd), &envelope(), 10.0).is_err());
+        assert!(!ctl.has_received_rule());
+        assert_eq!(ctl.last_rule(), BUILT_IN);
+    }
+
+    #[test]
+    fn the_fallback_is_pulled_towards_the_soc_target() {
+        let mut ctl = OnboardController::new(ControllerConfig {
+            default_rule: BUILT_IN,
+            fallback_sustain_w_per_soc: 2e5,
+            ..ControllerConfig::default()
+        })
+        .unwrap();
+        // No target: the rule as it is, 0.5·100 kW = 50 kW.
+        assert_eq!(ctl.step(0.0, 100_000.0, 0.6, &wide()).p_sc_w, 50_000.0);
+        ctl.set_soc_sc_target(0.8).unwrap();
+        assert_eq!(ctl.soc_sc_target(), Some(0.8));
+        // SOC 0.6, 0.2 below the target: intercept 2e5 · (0.6 − 0.8) = −40 kW → SC 10 kW.
+        let s = ctl.step(0.0, 100_000.0, 0.6, &wide());
+        assert!((s.p_sc_w - 10_000.0).abs() < 1e-6, "{s:?}");
+        // SOC 0.9 above it: +20 kW → SC 70 kW.
+        let s = ctl.step(0.0, 100_000.0, 0.9, &wide());
+        assert!((s.p_sc_w - 70_000.0).abs() < 1e-6, "{s:?}");
+        // Following a plan is not corrected: ΔP = +20 kW → SC 60 + 12 = 72 kW.
+        ctl.install_reference(plan()).unwrap();
+        let s = ctl.step(11.0, 120_000.0, 0.6, &wide());
+        assert_eq!((s.mode, s.p_sc_w), (Mode::FollowReference, 72_000.0));
+        assert!(ctl.set_soc_sc_target(1.5).is_err());
+        assert!(ctl.set_soc_sc_target(f64::NAN).is_err());
+    }
+
+    #[test]
+    fn the_rule_origin_says_whether_a_rule_was_received() {
+        let mut ctl = controller();
+        assert_eq!(ctl.rule_origin(), RuleOrigin::BuiltIn);
+        assert_eq!(ctl.rule_origin().describe(), "the built-in rule");
+        ctl.install_reference(plan()).unwrap();
+        assert_eq!(ctl.rule_origin(), RuleOrigin::Received);
+    }
+
+    #[test]
+    fn the_guard_range_keeps_the_sc_above_the_low_guard_unless_the_battery_is_saturated() {
+        let mut ctl = controller();
+        // The SC may discharge 5 kW at most before reaching the guard.
+        let limits = PowerLimits::new(-150_000.0, 400_000.0, -300_000.0, 300_000.0)
+            .unwrap()
+            .with_sc_guard(-300_000.0, 5_000.0)
+            .unwrap();
+        // Rule 0.5·100 kW = 50 kW → 5 kW, the battery 95 kW.
+        let s = ctl.step(0.0, 100_000.0, 0.52, &limits);
+        assert_eq!((s.p_sc_w, s.p_bat_w), (5_000.0, 95_000.0));
+        assert!(s.limited);
+        // 500 kW: the battery gives its 400 kW, the demand forces the SC to 100 kW.
+        let s = ctl.step(0.0, 500_000.0, 0.52, &limits);
+        assert_eq!(
+            (s.p_bat_w, s.p_sc_w, s.p_unserved_w),
+            (400_000.0, 100_000.0, 0.0)
+        );
+        // Following a plan too: reference SC 60 kW → 5 kW.
+        ctl.install_reference(plan()).unwrap();
+        let s = ctl.step(11.0, 100_000.0, 0.52, &limits);
+        assert_eq!(
+            (s.mode, s.p_sc_w, s.p_bat_w),
+            (Mode::FollowReference, 5_000.0, 95_000.0)
+        );
     }
 }

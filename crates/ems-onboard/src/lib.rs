@@ -24,6 +24,15 @@
 //! [`Split::p_unserved_w`] (traction power limited, or regenerative surplus sent to the
 //! friction brakes). So `P_bat + P_sc + P_unserved = P_demand` always holds.
 //!
+//! # Trusting no plan
+//! A plan from the cloud is installed only through [`OnboardController::offer`], which runs
+//! the acceptance check [`PlanEnvelope::check`] once per plan: every value finite and possible
+//! for *this* bus — powers inside the stores' ranges, the profiles balanced, the SOC
+//! trajectory and the guards inside the hard window, the rule's slope and intercept inside
+//! bounds derived from the vehicle, the step, validity and start sane. The envelope's physical
+//! bounds come from the caller (`ems_plant::Plant::envelope`); each refusal is a typed
+//! [`ReferenceError`] with a stable [`ReferenceError::reason`] code.
+//!
 //! # Why it looks like this
 //! The controller runs on the vehicle control unit, so it is tiny (it depends on `serde`
 //! only), never allocates in [`OnboardController::step`], never panics and never emits NaN:
@@ -39,11 +48,27 @@
 //!
 //! # Example
 //! ```
-//! use ems_onboard::{ControllerConfig, Mode, OnboardController, PowerLimits, Reference, Rule};
+//! use ems_onboard::{
+//!     ControllerConfig, Mode, OnboardController, PlanEnvelope, PlanOffer, PowerLimits,
+//!     Reference, Rule,
+//! };
 //!
 //! let mut ctl = OnboardController::new(ControllerConfig::default()).unwrap();
+//! // What this bus's stores can do (the caller derives it from its physics).
+//! let envelope = PlanEnvelope {
+//!     p_bat_min_w: -336_300.0,
+//!     p_bat_max_w: 860_400.0,
+//!     p_sc_min_w: -467_700.0,
+//!     p_sc_max_w: 439_500.0,
+//!     soc_sc_min: 0.50,
+//!     soc_sc_max: 0.99,
+//!     dt_s: 1.0,
+//!     position_min_s: 0.0,
+//!     position_max_s: None,
+//!     tolerances: Default::default(),
+//! };
 //! let rule = Rule { slope: 0.6, intercept_w: -2_000.0 };
-//! ctl.install_reference(Reference {
+//! let reference = Reference {
 //!     start_s: 0.0,
 //!     dt_s: 1.0,
 //!     valid_for_s: 60.0,
@@ -51,8 +76,9 @@
 //!     p_bat_ref_w: vec![20_000.0; 1200],
 //!     p_sc_ref_w: vec![30_000.0; 1200],
 //!     rule: Some(rule),
-//! })
-//! .unwrap();
+//! };
+//! let offer = PlanOffer { reference, soc_sc_ref: None, guards: None };
+//! ctl.offer(offer, &envelope, 0.0).unwrap();
 //! let limits = PowerLimits::new(-150_000.0, 400_000.0, -300_000.0, 300_000.0).unwrap();
 //! // The actual demand is 10 kW above the plan: the SC takes 0.6 of the difference.
 //! let split = ctl.step(5.0, 60_000.0, 0.8, &limits);
@@ -66,12 +92,14 @@
 
 mod config;
 mod controller;
+mod envelope;
 mod limits;
 mod reference;
 mod split;
 
 pub use config::{ConfigError, ControllerConfig, Rule, SocGuards};
-pub use controller::OnboardController;
-pub use limits::{LimitsError, PowerLimits, Store};
+pub use controller::{OnboardController, RuleOrigin};
+pub use envelope::{EnvelopeError, PlanEnvelope, PlanOffer, PlanTolerances};
+pub use limits::{GuardPower, LimitsError, PowerLimits, Store};
 pub use reference::{Reference, ReferenceError, ReferencePoint};
 pub use split::{follow_reference, pure_rule, FallbackReason, Fault, Mode, Split};

@@ -25,6 +25,23 @@ pub struct PowerLimits {
     pub p_sc_min_w: f64,
     /// Largest SC discharging power, W.
     pub p_sc_max_w: f64,
+    /// The SC power range that keeps SOC_sc inside the onboard guards at the end of this
+    /// step, if the caller knows it (it needs the SC's physics: `ems_plant::Plant::guarded_limits`).
+    /// With it the control laws keep the SC inside this range and let the battery carry the
+    /// rest; only when the battery is at its own limit does the SC go beyond it, up to the hard
+    /// limits above (the demand alone then forces SOC_sc past the guard). `None`: the guards
+    /// only look at the SOC measured at the start of the step (paper §3.2.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sc_guard: Option<GuardPower>,
+}
+
+/// A supercapacitor power range, W (positive = discharge): see [`PowerLimits::sc_guard`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GuardPower {
+    /// Most negative SC power that keeps SOC_sc at or below the upper guard, W.
+    pub p_sc_min_w: f64,
+    /// Largest SC power that keeps SOC_sc at or above the lower guard, W.
+    pub p_sc_max_w: f64,
 }
 
 /// Which energy store a limit belongs to.
@@ -58,17 +75,40 @@ impl PowerLimits {
             p_bat_max_w,
             p_sc_min_w,
             p_sc_max_w,
+            sc_guard: None,
         };
         limits.validate().map(|()| limits)
     }
 
-    /// Checks that every bound is finite and `min <= max` for both stores.
+    /// The same limits with the guard range `(p_sc_min_w, p_sc_max_w)`, W, see
+    /// [`PowerLimits::sc_guard`].
+    pub fn with_sc_guard(self, p_sc_min_w: f64, p_sc_max_w: f64) -> Result<Self, LimitsError> {
+        let limits = PowerLimits {
+            sc_guard: Some(GuardPower {
+                p_sc_min_w,
+                p_sc_max_w,
+            }),
+            ..self
+        };
+        limits.validate().map(|()| limits)
+    }
+
+    /// The guard range in force, `(min, max)` in W, if any.
+    pub fn sc_guard_range_w(&self) -> Option<(f64, f64)> {
+        self.sc_guard.map(|g| (g.p_sc_min_w, g.p_sc_max_w))
+    }
+
+    /// Checks that every bound is finite and `min <= max` for both stores and for the guard
+    /// range, if any.
     pub fn validate(&self) -> Result<(), LimitsError> {
+        let (g_min, g_max) = self.sc_guard_range_w().unwrap_or((0.0, 0.0));
         let fields = [
             ("p_bat_min_w", self.p_bat_min_w),
             ("p_bat_max_w", self.p_bat_max_w),
             ("p_sc_min_w", self.p_sc_min_w),
             ("p_sc_max_w", self.p_sc_max_w),
+            ("sc_guard.p_sc_min_w", g_min),
+            ("sc_guard.p_sc_max_w", g_max),
         ];
         for (field, value) in fields {
             if !value.is_finite() {
@@ -87,6 +127,13 @@ impl PowerLimits {
                 store: Store::Supercapacitor,
                 min_w: self.p_sc_min_w,
                 max_w: self.p_sc_max_w,
+            });
+        }
+        if g_min > g_max {
+            return Err(LimitsError::MinAboveMax {
+                store: Store::Supercapacitor,
+                min_w: g_min,
+                max_w: g_max,
             });
         }
         Ok(())
@@ -160,9 +207,12 @@ pub(crate) struct Clipped {
 /// (`p_bat_target_w + p_sc_target_w ≈ p_demand_w`) and must not be NaN; `p_sc_target_w` must
 /// not be NaN; `limits` must be valid. Infinite targets are fine (they clip to the bounds).
 ///
+/// 0. With a guard range ([`PowerLimits::sc_guard`]) `P_sc` is first clipped to it; if it
+///    moved, `P_bat = P_demand − P_sc`.
 /// 1. `P_sc` is clipped to the SC limits; if it moved, `P_bat = P_demand − P_sc`.
 /// 2. If `P_bat` is outside the battery limits it is clipped and the SC takes what it can of
-///    the excess, within its limits.
+///    the excess, within its hard limits (beyond the guard range: only here may the demand
+///    drive SOC_sc past a guard).
 /// 3. What is left is unserved; it is exactly zero whenever no store hit a bound on the last
 ///    step, and zero up to rounding whenever `P_demand` lies in the combined range.
 pub(crate) fn clip(
@@ -171,8 +221,15 @@ pub(crate) fn clip(
     p_bat_target_w: f64,
     limits: &PowerLimits,
 ) -> Clipped {
+    let (p_sc_target_w, p_bat_target_w, guarded) = match limits.sc_guard_range_w() {
+        Some((lo, hi)) if !(lo..=hi).contains(&p_sc_target_w) => {
+            let p_sc_w = p_sc_target_w.clamp(lo, hi);
+            (p_sc_w, p_demand_w - p_sc_w, true)
+        }
+        _ => (p_sc_target_w, p_bat_target_w, false),
+    };
     let p_sc_w = p_sc_target_w.clamp(limits.p_sc_min_w, limits.p_sc_max_w);
-    let sc_clipped = p_sc_w != p_sc_target_w;
+    let sc_clipped = guarded || p_sc_w != p_sc_target_w;
     let p_bat_wanted_w = if sc_clipped {
         p_demand_w - p_sc_w
     } else {
@@ -301,6 +358,37 @@ mod tests {
             (c.p_sc_w, c.p_bat_w, c.p_unserved_w),
             (250_000.0, -150_000.0, 0.0)
         );
+    }
+
+    #[test]
+    fn the_guard_range_sends_the_rest_to_the_battery() {
+        // Guard lets the SC discharge 20 kW at most: target 80 kW → SC 20 kW, battery 80 kW.
+        let l = limits().with_sc_guard(-300_000.0, 20_000.0).unwrap();
+        let c = clip(100_000.0, 80_000.0, 20_000.0, &l);
+        assert_eq!(
+            (c.p_sc_w, c.p_bat_w, c.p_unserved_w),
+            (20_000.0, 80_000.0, 0.0)
+        );
+        assert!(c.limited);
+        // Inside the range nothing moves.
+        let c = clip(100_000.0, 10_000.0, 90_000.0, &l);
+        assert_eq!((c.p_sc_w, c.p_bat_w), (10_000.0, 90_000.0));
+        assert!(!c.limited);
+    }
+
+    #[test]
+    fn only_a_saturated_battery_lets_the_sc_past_its_guard() {
+        // Demand 500 kW, guard 20 kW: battery would need 480 kW > 400 kW max → battery 400 kW,
+        // the SC covers the last 100 kW (beyond its guard, inside its hard 300 kW).
+        let l = limits().with_sc_guard(-300_000.0, 20_000.0).unwrap();
+        let c = clip(500_000.0, 80_000.0, 420_000.0, &l);
+        assert_eq!(
+            (c.p_bat_w, c.p_sc_w, c.p_unserved_w),
+            (400_000.0, 100_000.0, 0.0)
+        );
+        // A crossed guard range is invalid limits.
+        assert!(limits().with_sc_guard(10.0, -10.0).is_err());
+        assert!(limits().with_sc_guard(f64::NAN, 0.0).is_err());
     }
 
     #[test]

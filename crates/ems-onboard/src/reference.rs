@@ -5,6 +5,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use crate::config::Rule;
+use crate::limits::Store;
 use crate::split::FallbackReason;
 
 /// A reference plan from the cloud DP (paper §3.2.1, Fig. 10).
@@ -13,9 +14,11 @@ use crate::split::FallbackReason;
 /// The plan is usable at `now_s` while `now_s < start_s + valid_for_s` (the paper follows the
 /// first 60 s of a 1200 s plan) and the sample index lies inside the arrays.
 ///
-/// The arrays are normally balanced, `p_demand_ref_w[k] = p_bat_ref_w[k] + p_sc_ref_w[k]`.
-/// An unbalanced sample (say, the DP could not serve a predicted peak) is accepted: the
-/// controller then lets the battery take the remainder so the bus still gets its demand.
+/// The arrays are balanced, `p_demand_ref_w[k] = p_bat_ref_w[k] + p_sc_ref_w[k]` (the DP
+/// builds `P_bat = P_demand − P_sc`); the acceptance check
+/// ([`crate::PlanEnvelope::check`]) refuses a plan that is not. Should an unbalanced sample
+/// reach the control law anyway (through [`Reference::validate`] alone), the battery takes the
+/// remainder so the bus still gets its demand.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
     /// Controller-clock time of sample 0, s.
@@ -66,9 +69,10 @@ impl Reference {
         self.p_demand_ref_w.is_empty()
     }
 
-    /// Checks what [`crate::OnboardController::install_reference`] requires: finite
-    /// `start_s`, `dt_s > 0` and `valid_for_s > 0` (both finite), non-empty arrays of equal
-    /// length with finite entries, and a finite rule.
+    /// The structural part of the acceptance check, what the control law needs to run at all:
+    /// finite `start_s`, `dt_s > 0` and `valid_for_s > 0` (both finite), non-empty arrays of
+    /// equal length with finite entries, and a finite rule. Whether the values are possible for
+    /// the bus is [`crate::PlanEnvelope::check`]'s job (which calls this first).
     pub fn validate(&self) -> Result<(), ReferenceError> {
         if !self.start_s.is_finite() {
             return Err(ReferenceError::NonFiniteStart {
@@ -196,6 +200,112 @@ pub enum ReferenceError {
     },
     /// The plan's rule has a non-finite coefficient.
     NonFiniteRule(Rule),
+    /// The plan is sampled at another step than the controller's.
+    StepMismatch {
+        /// The plan's sample period, s.
+        dt_s: f64,
+        /// The controller's step, s.
+        expected_s: f64,
+    },
+    /// `valid_for_s` is longer than the envelope allows.
+    ValidityTooLong {
+        /// The rejected validity, s.
+        valid_for_s: f64,
+        /// The longest accepted, s.
+        max_s: f64,
+    },
+    /// The plan starts at a position outside the trip being driven.
+    StartOutsideTrip {
+        /// The plan's start, s.
+        start_s: f64,
+        /// Where the trip starts, s.
+        trip_from_s: f64,
+        /// Where it ends, s (infinite: no end known).
+        trip_to_s: f64,
+    },
+    /// The plan starts later than now (beyond the rounding tolerance).
+    StartsInFuture {
+        /// The plan's start, s.
+        start_s: f64,
+        /// The controller's clock, s.
+        now_s: f64,
+    },
+    /// The plan ended before now: nothing of it can be followed.
+    Stale {
+        /// Where its last sample ends, s.
+        end_s: f64,
+        /// The controller's clock, s.
+        now_s: f64,
+    },
+    /// A reference power lies outside what the store can deliver or absorb.
+    PowerOutOfRange {
+        /// The store.
+        store: Store,
+        /// Index of the first bad sample.
+        index: usize,
+        /// Its power, W.
+        value_w: f64,
+        /// The accepted range, W.
+        min_w: f64,
+        /// The accepted range, W.
+        max_w: f64,
+    },
+    /// `p_bat_ref_w + p_sc_ref_w` differs from `p_demand_ref_w` beyond the tolerance.
+    Unbalanced {
+        /// Index of the first bad sample.
+        index: usize,
+        /// `P_bat + P_sc − P_demand`, W.
+        residual_w: f64,
+        /// The largest accepted residual, W.
+        tolerance_w: f64,
+    },
+    /// `soc_sc_ref` is not one sample longer than the power arrays.
+    SocTrajectoryLength {
+        /// Its length.
+        len: usize,
+        /// The length expected.
+        expected: usize,
+    },
+    /// A planned SOC_sc lies outside the hard window (or is not finite).
+    SocTrajectoryOutsideWindow {
+        /// Index of the first bad sample.
+        index: usize,
+        /// Its value, fraction.
+        soc_sc: f64,
+        /// The accepted window, fractions.
+        min: f64,
+        /// The accepted window, fractions.
+        max: f64,
+    },
+    /// The rule's slope lies outside the accepted range.
+    RuleSlopeOutOfRange {
+        /// The rejected slope, W/W.
+        slope: f64,
+        /// The accepted range, W/W.
+        min: f64,
+        /// The accepted range, W/W.
+        max: f64,
+    },
+    /// The rule's intercept (the SC power at zero demand) lies outside the SC's power range.
+    RuleInterceptOutOfRange {
+        /// The rejected intercept, W.
+        intercept_w: f64,
+        /// The accepted range, W.
+        min_w: f64,
+        /// The accepted range, W.
+        max_w: f64,
+    },
+    /// The plan's guards are not finite, not ordered or not inside the hard SOC_sc window.
+    BadGuards {
+        /// The rejected lower guard.
+        soc_sc_low: f64,
+        /// The rejected upper guard.
+        soc_sc_high: f64,
+        /// The window they must lie in, fractions.
+        window_min: f64,
+        /// The window they must lie in, fractions.
+        window_max: f64,
+    },
 }
 
 impl ReferenceError {
@@ -209,6 +319,25 @@ impl ReferenceError {
             ReferenceError::Empty => "empty",
             ReferenceError::NonFiniteSample { .. } => "non_finite_sample",
             ReferenceError::NonFiniteRule(_) => "non_finite_rule",
+            ReferenceError::StepMismatch { .. } => "dt_mismatch",
+            ReferenceError::ValidityTooLong { .. } => "validity_too_long",
+            ReferenceError::StartOutsideTrip { .. } => "start_outside_trip",
+            ReferenceError::StartsInFuture { .. } => "starts_in_future",
+            ReferenceError::Stale { .. } => "stale",
+            ReferenceError::PowerOutOfRange {
+                store: Store::Battery,
+                ..
+            } => "battery_power_out_of_range",
+            ReferenceError::PowerOutOfRange {
+                store: Store::Supercapacitor,
+                ..
+            } => "sc_power_out_of_range",
+            ReferenceError::Unbalanced { .. } => "unbalanced",
+            ReferenceError::SocTrajectoryLength { .. } => "soc_ref_length",
+            ReferenceError::SocTrajectoryOutsideWindow { .. } => "soc_ref_out_of_window",
+            ReferenceError::RuleSlopeOutOfRange { .. } => "rule_slope_out_of_range",
+            ReferenceError::RuleInterceptOutOfRange { .. } => "rule_intercept_out_of_range",
+            ReferenceError::BadGuards { .. } => "bad_guards",
         }
     }
 }
@@ -255,6 +384,96 @@ impl fmt::Display for ReferenceError {
                 "reference: rule must have finite coefficients, got slope = {} and \
                  intercept_w = {}",
                 rule.slope, rule.intercept_w
+            ),
+            ReferenceError::StepMismatch { dt_s, expected_s } => write!(
+                f,
+                "reference: dt_s = {dt_s}, expected the controller's step {expected_s} s"
+            ),
+            ReferenceError::ValidityTooLong { valid_for_s, max_s } => write!(
+                f,
+                "reference: valid_for_s = {valid_for_s}, expected at most {max_s} s"
+            ),
+            ReferenceError::StartOutsideTrip {
+                start_s,
+                trip_from_s,
+                trip_to_s,
+            } => write!(
+                f,
+                "reference: start_s = {start_s}, expected a position of the trip being driven \
+                 [{trip_from_s}, {trip_to_s}) s"
+            ),
+            ReferenceError::StartsInFuture { start_s, now_s } => write!(
+                f,
+                "reference: start_s = {start_s} lies in the future of the controller's clock \
+                 ({now_s} s)"
+            ),
+            ReferenceError::Stale { end_s, now_s } => write!(
+                f,
+                "reference: ends at {end_s} s, before the controller's clock ({now_s} s)"
+            ),
+            ReferenceError::PowerOutOfRange {
+                store,
+                index,
+                value_w,
+                min_w,
+                max_w,
+            } => {
+                let array = match store {
+                    Store::Battery => "p_bat_ref_w",
+                    Store::Supercapacitor => "p_sc_ref_w",
+                };
+                write!(
+                    f,
+                    "reference: {array}[{index}] = {value_w} W, expected a {store} power in \
+                     [{min_w}, {max_w}] W"
+                )
+            }
+            ReferenceError::Unbalanced {
+                index,
+                residual_w,
+                tolerance_w,
+            } => write!(
+                f,
+                "reference: p_bat_ref_w[{index}] + p_sc_ref_w[{index}] differs from \
+                 p_demand_ref_w[{index}] by {residual_w} W, expected at most {tolerance_w} W"
+            ),
+            ReferenceError::SocTrajectoryLength { len, expected } => write!(
+                f,
+                "reference: soc_sc_ref has {len} samples, expected {expected} (one more than \
+                 the power arrays)"
+            ),
+            ReferenceError::SocTrajectoryOutsideWindow {
+                index,
+                soc_sc,
+                min,
+                max,
+            } => write!(
+                f,
+                "reference: soc_sc_ref[{index}] = {soc_sc}, expected a SOC fraction in \
+                 [{min}, {max}]"
+            ),
+            ReferenceError::RuleSlopeOutOfRange { slope, min, max } => write!(
+                f,
+                "reference: rule slope = {slope}, expected a share in [{min}, {max}] W/W"
+            ),
+            ReferenceError::RuleInterceptOutOfRange {
+                intercept_w,
+                min_w,
+                max_w,
+            } => write!(
+                f,
+                "reference: rule intercept_w = {intercept_w} W, expected a supercapacitor power \
+                 in [{min_w}, {max_w}] W"
+            ),
+            ReferenceError::BadGuards {
+                soc_sc_low,
+                soc_sc_high,
+                window_min,
+                window_max,
+            } => write!(
+                f,
+                "reference: guards soc_sc_low = {soc_sc_low}, soc_sc_high = {soc_sc_high}, \
+                 expected low < high, both in [{window_min}, {window_max}]"
             ),
         }
     }

@@ -2,7 +2,8 @@
 //! and configuration type survives a serde round trip unchanged.
 
 use ems_onboard::{
-    ControllerConfig, FallbackReason, Fault, Mode, PowerLimits, Reference, Rule, SocGuards, Split,
+    ControllerConfig, FallbackReason, Fault, Mode, PlanEnvelope, PowerLimits, Reference, Rule,
+    SocGuards, Split,
 };
 
 fn round_trip<T>(value: &T) -> T
@@ -50,6 +51,7 @@ fn config_round_trips_and_missing_fields_take_the_defaults() {
             slope: 0.4,
             intercept_w: 500.0,
         },
+        fallback_sustain_w_per_soc: 1e5,
     };
     assert_eq!(round_trip(&cfg), cfg);
     let partial: ControllerConfig = serde_json::from_str(r#"{"soc_sc_low": 0.6}"#).unwrap();
@@ -69,6 +71,8 @@ fn config_round_trips_and_missing_fields_take_the_defaults() {
 fn limits_and_split_round_trip() {
     let limits = PowerLimits::new(-134_400.0, 403_200.0, -453_600.0, 453_600.0).unwrap();
     assert_eq!(round_trip(&limits), limits);
+    let guarded = limits.with_sc_guard(-400_000.0, 20_000.0).unwrap();
+    assert_eq!(round_trip(&guarded), guarded);
     for mode in [
         Mode::FollowReference,
         Mode::PureRule(FallbackReason::Expired),
@@ -83,4 +87,24 @@ fn limits_and_split_round_trip() {
         };
         assert_eq!(round_trip(&split), split);
     }
+}
+
+#[test]
+fn the_envelope_round_trips_and_missing_tolerances_take_the_defaults() {
+    let envelope = PlanEnvelope {
+        p_bat_min_w: -336_300.0,
+        p_bat_max_w: 860_400.0,
+        p_sc_min_w: -467_700.0,
+        p_sc_max_w: 439_500.0,
+        soc_sc_min: 0.50,
+        soc_sc_max: 0.99,
+        dt_s: 1.0,
+        position_min_s: 0.0,
+        position_max_s: Some(1_314.0),
+        tolerances: Default::default(),
+    };
+    assert_eq!(round_trip(&envelope), envelope);
+    let mut v = serde_json::to_value(&envelope).unwrap();
+    v.as_object_mut().unwrap().remove("tolerances");
+    assert_eq!(serde_json::from_value::<PlanEnvelope>(v).unwrap(), envelope);
 }

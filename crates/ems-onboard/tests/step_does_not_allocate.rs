@@ -1,11 +1,15 @@
 //! The control step runs on the vehicle control unit every second: it must not allocate.
 //! A counting global allocator (per thread, so the test harness does not interfere) proves
-//! it for every mode of the controller.
+//! it for every mode of the controller — and for the plan acceptance check, which runs once
+//! per received plan.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use ems_onboard::{ControllerConfig, OnboardController, PowerLimits, Reference, Rule};
+use ems_onboard::{
+    ControllerConfig, OnboardController, PlanEnvelope, PlanOffer, PowerLimits, Reference, Rule,
+    SocGuards,
+};
 
 struct CountingAllocator;
 
@@ -40,6 +44,22 @@ fn allocations() -> usize {
     ALLOCATIONS.with(Cell::get)
 }
 
+/// The default bus's envelope (what `ems_plant::Plant::envelope` derives), at 1 Hz.
+fn envelope() -> PlanEnvelope {
+    PlanEnvelope {
+        p_bat_min_w: -336_300.0,
+        p_bat_max_w: 860_400.0,
+        p_sc_min_w: -467_700.0,
+        p_sc_max_w: 439_500.0,
+        soc_sc_min: 0.50,
+        soc_sc_max: 0.99,
+        dt_s: 1.0,
+        position_min_s: 0.0,
+        position_max_s: Some(3_600.0),
+        tolerances: Default::default(),
+    }
+}
+
 #[test]
 fn step_allocates_nothing_in_any_mode() {
     let limits = PowerLimits::new(-134_400.0, 403_200.0, -453_600.0, 453_600.0).unwrap();
@@ -53,7 +73,7 @@ fn step_allocates_nothing_in_any_mode() {
     }
     assert_eq!(allocations(), before, "step allocated without a plan");
 
-    ctl.install_reference(Reference {
+    let reference = Reference {
         start_s: 10.0,
         dt_s: 1.0,
         valid_for_s: 60.0,
@@ -64,8 +84,18 @@ fn step_allocates_nothing_in_any_mode() {
             slope: 0.6,
             intercept_w: -2e3,
         }),
-    })
-    .unwrap();
+    };
+    let soc_sc_ref = vec![0.8; 1201];
+    let offer = PlanOffer {
+        reference,
+        soc_sc_ref: Some(&soc_sc_ref),
+        guards: Some(SocGuards::DEFAULT),
+    };
+    let envelope = envelope();
+    let before = allocations();
+    envelope.check(&offer, 10.0).unwrap();
+    assert_eq!(allocations(), before, "the acceptance check allocated");
+    ctl.offer(offer, &envelope, 10.0).unwrap();
     let before = allocations();
     // Before the plan, following it, after its validity, and at both SOC guards.
     for k in 0..100 {

@@ -5,9 +5,15 @@
 //! One plant serves both the in-process simulation (`ems-sim`) and the vehicle
 //! binary (`ems-bus`), so a bus trip against the cloud and a simulation of it
 //! are priced by the same code. It depends only on the physics and on the
-//! onboard controller's `PowerLimits` type, never on the solver.
+//! onboard controller's types, never on the solver.
+//!
+//! The plant is also where the controller's physical bounds come from, since the
+//! controller (serde-only) has no physics: the hard [`PowerLimits`] of every step
+//! ([`Plant::limits`]), the power range that keeps SOC_sc inside the onboard
+//! guards at the end of a step ([`Plant::guarded_limits`]), and the envelope a
+//! received plan must lie in ([`Plant::envelope`]).
 
-use ems_onboard::PowerLimits;
+use ems_onboard::{PlanEnvelope, PlanTolerances, PowerLimits, SocGuards};
 use hess_model::{BusModel, StageCost};
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +56,9 @@ pub struct TripCost {
     pub soc_bat_end: f64,
     /// Highest battery C-rate.
     pub peak_c_rate: f64,
+    /// Highest battery C-rate while charging (its limit is 1 C; discharging 3 C).
+    #[serde(default)]
+    pub peak_charge_c_rate: f64,
     /// Demand neither store could serve, J (0 in normal operation).
     pub unserved_j: f64,
 }
@@ -98,6 +107,7 @@ pub struct Plant {
     dt_s: f64,
     total: StageCost,
     peak_c_rate: f64,
+    peak_charge_c_rate: f64,
     unserved_j: f64,
     soc_sc_min: f64,
     soc_sc_max: f64,
@@ -128,6 +138,7 @@ impl Plant {
             dt_s,
             total: StageCost::default(),
             peak_c_rate: 0.0,
+            peak_charge_c_rate: 0.0,
             unserved_j: 0.0,
             soc_sc_min: state.soc_sc,
             soc_sc_max: state.soc_sc,
@@ -175,6 +186,7 @@ impl Plant {
             soc_sc_max: self.soc_sc_max,
             soc_bat_end: self.state.soc_bat,
             peak_c_rate: self.peak_c_rate,
+            peak_charge_c_rate: self.peak_charge_c_rate,
             unserved_j: self.unserved_j,
         }
     }
@@ -227,6 +239,74 @@ impl Plant {
             p_bat_max_w: bmax,
             p_sc_min_w: smin,
             p_sc_max_w: smax,
+            sc_guard: None,
+        }
+    }
+
+    /// [`Self::limits`] with the supercapacitor power range that leaves SOC_sc
+    /// inside `guards` (within the hard window) at the end of the next step — the
+    /// same current-limit and SOC arithmetic as the hard limits, with the guards
+    /// as floor and ceiling. The controller keeps the SC inside it unless the
+    /// battery cannot carry the rest ([`PowerLimits::sc_guard`]).
+    pub fn guarded_limits(&self, guards: &SocGuards) -> PowerLimits {
+        let (lo, hi) = self.sc_hard_window;
+        let (gmin, gmax) = self.model.supercap.power_limits_w(
+            self.state.soc_sc,
+            self.dt_s,
+            guards.soc_sc_low.max(lo),
+            guards.soc_sc_high.min(hi),
+        );
+        PowerLimits {
+            sc_guard: Some(ems_onboard::GuardPower {
+                p_sc_min_w: gmin,
+                p_sc_max_w: gmax,
+            }),
+            ..self.limits()
+        }
+    }
+
+    /// What a plan may ask of this bus ([`PlanEnvelope`], default tolerances),
+    /// derived from the models: the loosest power bounds over every state the
+    /// stores can be in, since a plan is made for one state and followed in
+    /// another.
+    ///
+    /// * Battery: the power at its charge (1 C) and discharge (3 C) current
+    ///   limits, over battery SOC 0..1 in 0.1 % steps (the open-circuit voltage
+    ///   and resistance tables are piecewise linear, the step resolves them).
+    ///   Default pack: −320 kW .. +865 kW.
+    /// * Supercapacitor: the power at its current limit at its rated voltage
+    ///   (SOC 1), the most it can deliver or absorb at any state. Default pack:
+    ///   −467.7 kW .. +439.5 kW (the DP's control grid spans ±439.5 kW).
+    /// * SOC_sc window: the hard window the limits enforce ([`Self::sc_hard_window`]).
+    /// * Step: this plant's `dt_s`. Positions: from 0, no end (a trip loop narrows
+    ///   it to the trip it drives, [`PlanEnvelope::for_span`]).
+    pub fn envelope(&self) -> PlanEnvelope {
+        let battery = &self.model.battery;
+        let (mut p_bat_min_w, mut p_bat_max_w) = (0.0_f64, 0.0_f64);
+        for i in 0..=1000 {
+            let (lo, hi) = battery
+                .operating_point(f64::from(i) / 1000.0)
+                .power_limits_w();
+            p_bat_min_w = p_bat_min_w.min(lo);
+            p_bat_max_w = p_bat_max_w.max(hi);
+        }
+        let sc = &self.model.supercap;
+        let soc_rated = sc.params().soc_max;
+        let i_max = sc.params().max_current_a;
+        // Discharge power peaks at I = OCV/(2R): never count a current beyond it.
+        let i_dch = i_max.min(sc.ocv_v(soc_rated) / (2.0 * sc.resistance_ohm()));
+        let (soc_sc_min, soc_sc_max) = self.sc_hard_window;
+        PlanEnvelope {
+            p_bat_min_w,
+            p_bat_max_w,
+            p_sc_min_w: sc.power_w(soc_rated, -i_max),
+            p_sc_max_w: sc.power_w(soc_rated, i_dch),
+            soc_sc_min,
+            soc_sc_max,
+            dt_s: self.dt_s,
+            position_min_s: 0.0,
+            position_max_s: None,
+            tolerances: PlanTolerances::default(),
         }
     }
 
@@ -269,6 +349,9 @@ impl Plant {
         self.state = PlantState { soc_bat, soc_sc };
         self.total += cost;
         self.peak_c_rate = self.peak_c_rate.max(m.battery.c_rate(i_bat));
+        if i_bat < 0.0 {
+            self.peak_charge_c_rate = self.peak_charge_c_rate.max(m.battery.c_rate(i_bat));
+        }
         self.unserved_j += unserved.abs() * dt;
         self.soc_sc_min = self.soc_sc_min.min(soc_sc);
         self.soc_sc_max = self.soc_sc_max.max(soc_sc);
@@ -376,6 +459,89 @@ mod tests {
         assert_eq!(
             settle(&plant(0.8), 0.8, hess_model::SETTLEMENT_POWER_W).total_usd(),
             0.0
+        );
+    }
+}
+
+#[cfg(test)]
+mod envelope_tests {
+    use super::*;
+
+    fn plant(soc_sc: f64) -> Plant {
+        Plant::new(
+            BusModel::default(),
+            PlantState {
+                soc_bat: 0.6,
+                soc_sc,
+            },
+            2e-5,
+            1.0,
+        )
+    }
+
+    #[test]
+    fn the_envelope_is_the_stores_current_limits_at_their_extreme_voltages() {
+        let e = plant(0.8).envelope();
+        e.validate().unwrap();
+        // SC at 540 V and ±840 A with 20 mΩ: 540·840 − 0.02·840² = 453 600 − 14 112 W
+        // discharging, −453 600 − 14 112 W charging.
+        assert!((e.p_sc_max_w - 439_488.0).abs() < 1e-6, "{e:?}");
+        assert!((e.p_sc_min_w + 467_712.0).abs() < 1e-6, "{e:?}");
+        // Battery at SOC 1 (cell OCV 3.530 V, 217 in series: 766.0 V): 1260 A discharging
+        // through R_dch(0.9) = 31 · 2.13 mΩ = 66.0 mΩ gives 766.0·1260 − 0.066·1260² ≈ 860 kW;
+        // 420 A charging through R_chg(0.9) = 31 · 2.67 mΩ = 82.8 mΩ ≈ −336 kW.
+        assert!((e.p_bat_max_w - 860_400.0).abs() < 2_000.0, "{e:?}");
+        assert!((e.p_bat_min_w + 336_300.0).abs() < 2_000.0, "{e:?}");
+        // Every state's own limits lie inside it.
+        for soc_bat in [0.1, 0.6, 0.9] {
+            let p = Plant::new(
+                BusModel::default(),
+                PlantState {
+                    soc_bat,
+                    soc_sc: 0.99,
+                },
+                2e-5,
+                1.0,
+            );
+            let l = p.limits();
+            assert!(e.p_bat_min_w <= l.p_bat_min_w && l.p_bat_max_w <= e.p_bat_max_w);
+            assert!(e.p_sc_min_w <= l.p_sc_min_w && l.p_sc_max_w <= e.p_sc_max_w);
+        }
+        assert_eq!((e.soc_sc_min, e.soc_sc_max), (0.50, 0.99));
+        assert_eq!(e.dt_s, 1.0);
+    }
+
+    #[test]
+    fn the_guard_range_lands_soc_sc_on_the_guard() {
+        let p = plant(0.52);
+        let l = p.guarded_limits(&SocGuards::DEFAULT);
+        let (_, p_max) = l.sc_guard_range_w().unwrap();
+        // Discharging at the range's top for one second ends exactly at the 0.51 guard.
+        let mut q = p.clone();
+        q.step(p_max, 0.0, p_max);
+        assert!(
+            (q.state().soc_sc - 0.51).abs() < 1e-9,
+            "{}",
+            q.state().soc_sc
+        );
+        assert!(
+            p_max < l.p_sc_max_w,
+            "the guard binds before the hard floor"
+        );
+        // Below the guard the SC may not discharge at all.
+        let below = plant(0.505).guarded_limits(&SocGuards::DEFAULT);
+        assert!(below.sc_guard_range_w().unwrap().1.abs() < 1e-6);
+    }
+
+    #[test]
+    fn charging_c_rate_is_tracked_apart() {
+        let mut p = plant(0.8);
+        p.step(-100_000.0, -100_000.0, 0.0);
+        p.step(300_000.0, 300_000.0, 0.0);
+        let c = p.trip_cost(0.8, 20_000.0);
+        assert!(
+            c.peak_charge_c_rate > 0.0 && c.peak_charge_c_rate < c.peak_c_rate,
+            "{c:?}"
         );
     }
 }

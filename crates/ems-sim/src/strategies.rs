@@ -350,6 +350,8 @@ fn run_proposed(
         dt_s,
         poll_every_steps: ((cfg.planner.valid_for_s / dt_s).round() as usize).max(1),
         controller: cfg.controller.clone(),
+        route_version: Some(route.version),
+        route_steps: Some(scenario.cycle.steps()),
     };
     let log = ems_trip::run_ready(ems_trip::drive(
         &spec,

@@ -35,10 +35,10 @@ fn assert_pinned(got: f64, pinned: f64) {
 
 #[test]
 fn receding_planning_reproduces_the_pinned_cost() {
-    assert_pinned(settled(PlanningMode::Receding), 3.488133734038942);
+    assert_pinned(settled(PlanningMode::Receding), 3.488438503224673);
 }
 
 #[test]
 fn shared_table_planning_reproduces_the_pinned_cost() {
-    assert_pinned(settled(PlanningMode::Shared), 3.4881401824937956);
+    assert_pinned(settled(PlanningMode::Shared), 3.488424882662855);
 }

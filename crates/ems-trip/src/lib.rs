@@ -17,6 +17,7 @@
 mod log;
 mod probe;
 mod replay;
+mod route;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -24,11 +25,13 @@ use std::sync::Arc;
 use ems_api::{PlanRequest, PlanResponse};
 use ems_onboard::{ConfigError, ControllerConfig, OnboardController};
 use ems_plant::Plant;
+use route::RouteCheck;
 use serde::{Deserialize, Serialize};
 
 pub use log::{RejectedPlans, TripLog};
 pub use probe::TripProbe;
 pub use replay::{NoError, Recorder, Recording, Replay};
+pub use route::RouteChange;
 
 /// Where plans come from.
 pub trait PlanSource {
@@ -89,6 +92,13 @@ pub struct TripSpec {
     pub poll_every_steps: usize,
     /// Onboard guards and built-in rule.
     pub controller: ControllerConfig,
+    /// Version of the route driven, when the bus knows it (from its route fetch); `None`: the
+    /// first plan installed pins it. A plan for another version is refused (`route_changed`).
+    pub route_version: Option<u64>,
+    /// Steps of the scheduled route, when known: a plan that does not fit it describes
+    /// another trip and is refused (`route_changed`). (The actual trip's length, with traffic,
+    /// may differ: that is the demand, not the route.)
+    pub route_steps: Option<usize>,
 }
 
 /// Why a trip could not be driven.
@@ -146,9 +156,10 @@ impl TripSpec {
 /// Drives steps `first_step..last_step` of `actual_demand_w` (W per step) on `plant`.
 ///
 /// At every poll tick the plant's state goes to `source`; every tick the newest answer is
-/// checked and, if acceptable, installed; then the controller splits the actual demand and the
-/// plant integrates it. Returns what happened to plans and fallbacks; the plant holds the
-/// states and costs.
+/// checked — against the route driven and against the bus's envelope
+/// ([`ems_plant::Plant::envelope`]) — and, if acceptable, installed; then the controller
+/// splits the actual demand within the plant's limits and the plant integrates it. Returns
+/// what happened to plans and fallbacks; the plant holds the states and costs.
 pub async fn drive<S: PlanSource, T: Ticker>(
     spec: &TripSpec,
     actual_demand_w: &[f64],
@@ -159,6 +170,17 @@ pub async fn drive<S: PlanSource, T: Ticker>(
 ) -> Result<TripLog, TripError<S::Error>> {
     spec.check(actual_demand_w.len())?;
     let mut ctrl = OnboardController::new(spec.controller.clone())?;
+    ctrl.set_soc_sc_target(spec.soc_sc_target)?;
+    // What a plan may ask of this bus, for the trip it drives: from the plant's physics.
+    let envelope = plant.envelope().for_span(
+        spec.first_step as f64 * spec.dt_s,
+        spec.last_step as f64 * spec.dt_s,
+    );
+    let mut route = RouteCheck::new(
+        spec.route_version,
+        spec.route_steps.map(|n| n as f64 * spec.dt_s),
+        spec.dt_s,
+    );
     let mut log = TripLog::new(&spec.bus_id);
     for (k, &p_demand_w) in actual_demand_w
         .iter()
@@ -176,9 +198,12 @@ pub async fn drive<S: PlanSource, T: Ticker>(
                 .map_err(TripError::Source)?;
         }
         if let Some(plan) = source.take() {
-            log.offer(&mut ctrl, &plan, t_s);
+            log.offer(&mut ctrl, &envelope, &mut route, &plan, t_s, probe);
         }
-        let split = ctrl.step(t_s, p_demand_w, plant.state().soc_sc, &plant.limits());
+        // The hard limits, and the SC power that keeps SOC_sc inside the guards at the end of
+        // the step: only a saturated battery lets the demand push SOC_sc past a guard.
+        let limits = plant.guarded_limits(&spec.controller.guards);
+        let split = ctrl.step(t_s, p_demand_w, plant.state().soc_sc, &limits);
         log.account(&split, &ctrl, t_s, spec.dt_s);
         plant.step(p_demand_w, split.p_bat_w, split.p_sc_w);
         probe.stepped();

@@ -3,8 +3,11 @@
 use std::collections::BTreeMap;
 
 use ems_api::PlanResponse;
-use ems_onboard::{Mode, OnboardController, Rule, Split};
+use ems_onboard::{Mode, OnboardController, PlanEnvelope, Rule, Split};
 use serde::{Deserialize, Serialize};
+
+use crate::probe::TripProbe;
+use crate::route::{RouteChange, RouteCheck};
 
 /// Plans the vehicle refused, counted by reason (a stable snake_case code).
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -39,7 +42,8 @@ pub struct TripLog {
     pub plans_installed: u64,
     /// Trip positions at which a plan was installed, s.
     pub plans_installed_at_s: Vec<f64>,
-    /// Plans refused by the vehicle's check, by reason.
+    /// Plans refused by the vehicle's check, by reason ([`ems_onboard::ReferenceError::reason`],
+    /// or `route_changed` for a plan about another route).
     pub rejected_plans: RejectedPlans,
     /// PLF the last installed plan was predicted for.
     pub predicted_plf: Option<f64>,
@@ -76,18 +80,37 @@ impl TripLog {
         }
     }
 
-    /// Checks a plan and installs it, or counts and logs (once per reason) why not.
-    pub(crate) fn offer(&mut self, ctrl: &mut OnboardController, plan: &PlanResponse, t_s: f64) {
+    /// Checks a plan — against the route driven ([`RouteCheck`]), then against the bus's
+    /// envelope ([`OnboardController::offer`]) — and installs it, or counts and logs (once per
+    /// reason and trip) why not. Runs once per plan received, not per step.
+    pub(crate) fn offer(
+        &mut self,
+        ctrl: &mut OnboardController,
+        envelope: &PlanEnvelope,
+        route: &mut RouteCheck,
+        plan: &PlanResponse,
+        t_s: f64,
+        probe: &TripProbe,
+    ) {
         let bus = self.bus_id.as_str();
-        match ctrl.install_reference(plan.to_reference()) {
+        let verdict = match route.check(plan) {
+            Err(change) => Err((RouteChange::REASON, change.to_string())),
+            Ok(()) => ctrl
+                .offer(plan.to_offer(), envelope, t_s)
+                .map_err(|e| (e.reason(), e.to_string())),
+        };
+        match verdict {
             Ok(()) => {
+                route.installed(plan);
                 self.plans_installed += 1;
                 self.plans_installed_at_s.push(t_s);
                 self.predicted_plf = Some(plan.predicted_plf);
+                probe.installed();
             }
-            Err(e) => {
-                if self.rejected_plans.count(e.reason()) {
-                    tracing::warn!(bus, t_s, plan = %plan.plan_id, reason = e.reason(), error = %e,
+            Err((reason, error)) => {
+                probe.count_rejected(reason);
+                if self.rejected_plans.count(reason) {
+                    tracing::warn!(bus, t_s, plan = %plan.plan_id, reason, error,
                         "plan rejected by the onboard check (further rejections for this reason are only counted)");
                 }
             }
@@ -114,19 +137,29 @@ impl TripLog {
                     self.in_fallback = true;
                     self.fallback_spans_s.push([t_s, t_s + dt_s]);
                     let rule = ctrl.last_rule();
-                    let origin = if ctrl.has_received_rule() {
-                        "the last rule received"
-                    } else {
-                        "the built-in rule"
-                    };
-                    tracing::warn!(
-                        bus,
-                        t_s,
-                        ?reason,
-                        slope = rule.slope,
-                        intercept_w = rule.intercept_w,
-                        "no valid plan: running the pure rule with {origin}"
-                    );
+                    let origin = ctrl.rule_origin().describe();
+                    let sustain_w_per_soc = ctrl.config().fallback_sustain_w_per_soc;
+                    match ctrl.soc_sc_target().filter(|_| sustain_w_per_soc > 0.0) {
+                        Some(soc_sc_target) => tracing::warn!(
+                            bus,
+                            t_s,
+                            ?reason,
+                            slope = rule.slope,
+                            intercept_w = rule.intercept_w,
+                            sustain_w_per_soc,
+                            soc_sc_target,
+                            "no valid plan: running the pure rule with {origin}, corrected \
+                             towards the SOC_sc target"
+                        ),
+                        None => tracing::warn!(
+                            bus,
+                            t_s,
+                            ?reason,
+                            slope = rule.slope,
+                            intercept_w = rule.intercept_w,
+                            "no valid plan: running the pure rule with {origin}"
+                        ),
+                    }
                 }
             }
             Mode::BatteryOnly(fault) => {

@@ -12,7 +12,7 @@ use rand_xoshiro::SplitMix64;
 
 use crate::client::CloudClient;
 use crate::config::{parse_trip_start, BusConfig, MAX_TIME_SCALE};
-use crate::fleet::{run_fleet, FleetConfig};
+use crate::fleet::{run_fleet_reporting, FleetConfig};
 use crate::plant::PlantState;
 use crate::stats::Stats;
 use crate::traffic::TrafficParams;
@@ -259,10 +259,11 @@ pub async fn execute(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Fleet(args) => {
             let cfg = args.fleet_config()?;
+            let health = std::sync::Arc::new(crate::health::HealthSources::default());
             if let Some(addr) = args.health_bind {
-                crate::health::spawn(addr).await?;
+                crate::health::spawn(addr, health.clone()).await?;
             }
-            let report = interruptible(run_fleet(cfg)).await?;
+            let report = interruptible(run_fleet_reporting(cfg, &health)).await?;
             if args.json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {

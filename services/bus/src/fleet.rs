@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::client::CloudClient;
 use crate::config::BusConfig;
+use crate::health::HealthSources;
 use crate::plant::PlantState;
 use crate::report::BusReport;
 use crate::stats::{ErrorCounts, LatencyMs, Stats};
@@ -352,6 +353,15 @@ async fn drive(
 
 /// Runs the fleet against the cloud and reports the load-test figures.
 pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
+    run_fleet_reporting(cfg, &HealthSources::default()).await
+}
+
+/// [`run_fleet`], registering every bus's probe with `health` (the `/healthz` endpoint's
+/// plan tallies).
+pub async fn run_fleet_reporting(
+    cfg: FleetConfig,
+    health: &HealthSources,
+) -> anyhow::Result<FleetReport> {
     cfg.validate()?;
     let client = CloudClient::new(
         &cfg.server,
@@ -383,6 +393,9 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
     let probes: Vec<Arc<BusProbe>> = (0..cfg.buses)
         .map(|_| Arc::new(BusProbe::default()))
         .collect();
+    for probe in &probes {
+        health.register(probe.clone());
+    }
     let total_steps = (cfg.buses as f64 * cfg.duration_s).ceil() as u64;
     let bar = if cfg.progress {
         ProgressBar::with_draw_target(Some(total_steps), ProgressDrawTarget::stderr())

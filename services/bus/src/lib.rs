@@ -35,7 +35,7 @@ pub use config::{parse_trip_start, BusConfig, MAX_TIME_SCALE};
 pub use ems_api::valid_route_id;
 /// Where a running bus is (the shared trip loop's probe).
 pub use ems_trip::TripProbe as BusProbe;
-pub use fleet::{run_fleet, FleetConfig, FleetReport, FleetVariation};
+pub use fleet::{run_fleet, run_fleet_reporting, FleetConfig, FleetReport, FleetVariation};
 pub use plant::{settle, Plant, PlantState, TripCost};
 pub use report::BusReport;
 pub use stats::{ErrorCounts, LatencyMs, Stats};

@@ -121,6 +121,11 @@ async fn drive_trip<S: PlanSource>(
         dt_s,
         poll_every_steps: (cfg.poll_period_s / dt_s).round().max(1.0) as usize,
         controller: cfg.controller.clone(),
+        // The version is pinned by the first plan installed (the route fetch gives the
+        // profile only); the scheduled length is known: a plan for a longer or shorter
+        // profile is refused (`route_changed`), counted and logged, and the trip goes on.
+        route_version: None,
+        route_steps: Some(route.steps()),
     };
     let client = client
         .clone()
