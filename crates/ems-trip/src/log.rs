@@ -80,8 +80,8 @@ impl TripLog {
         }
     }
 
-    /// Checks a plan — against the route driven ([`RouteCheck`]), then against the bus's
-    /// envelope ([`OnboardController::offer`]) — and installs it, or counts and logs (once per
+    /// Checks a plan — against the bus's envelope ([`PlanEnvelope::check`]), then against the
+    /// route driven ([`RouteCheck`]) — and installs it, or counts and logs (once per
     /// reason and trip) why not. Runs once per plan received, not per step.
     pub(crate) fn offer(
         &mut self,
@@ -93,11 +93,17 @@ impl TripLog {
         probe: &TripProbe,
     ) {
         let bus = self.bus_id.as_str();
-        let verdict = match route.check(plan) {
-            Err(change) => Err((RouteChange::REASON, change.to_string())),
-            Ok(()) => ctrl
-                .offer(plan.to_offer(), envelope, t_s)
-                .map_err(|e| (e.reason(), e.to_string())),
+        // The envelope first: a malformed plan is named by what is wrong with it, and only a
+        // plan possible for this bus can be about another route.
+        let offer = plan.to_offer();
+        let verdict = match envelope.check(&offer, t_s) {
+            Err(e) => Err((e.reason(), e.to_string())),
+            Ok(()) => match route.check(plan) {
+                Err(change) => Err((RouteChange::REASON, change.to_string())),
+                Ok(()) => ctrl
+                    .offer(offer, envelope, t_s)
+                    .map_err(|e| (e.reason(), e.to_string())),
+            },
         };
         match verdict {
             Ok(()) => {
