@@ -63,13 +63,18 @@ fn envelope() -> PlanEnvelope {
 #[test]
 fn step_allocates_nothing_in_any_mode() {
     let limits = PowerLimits::new(-134_400.0, 403_200.0, -453_600.0, 453_600.0).unwrap();
+    // The trip loop's limits: with the range that keeps SOC_sc inside the guards.
+    let guarded = limits.with_sc_guard(-453_600.0, 20_000.0).unwrap();
     let mut ctl = OnboardController::new(ControllerConfig::default()).unwrap();
+    // The sustaining fallback needs a target.
+    ctl.set_soc_sc_target(0.8).unwrap();
     let mut sink = 0.0;
     let before = allocations();
     // No plan yet: default rule; and the fault paths.
     for (now_s, p_demand_w, soc_sc) in [(0.0, 1e5, 0.8), (0.0, f64::NAN, 0.8), (0.0, 1e5, f64::NAN)]
     {
         sink += ctl.step(now_s, p_demand_w, soc_sc, &limits).p_bat_w;
+        sink += ctl.step(now_s, p_demand_w, soc_sc, &guarded).p_bat_w;
     }
     assert_eq!(allocations(), before, "step allocated without a plan");
 
@@ -101,8 +106,9 @@ fn step_allocates_nothing_in_any_mode() {
     for k in 0..100 {
         let now_s = f64::from(k);
         let soc_sc = 0.45 + 0.006 * f64::from(k);
+        let l = if k % 2 == 0 { &limits } else { &guarded };
         sink += ctl
-            .step(now_s, 5e4 * f64::from(k % 7) - 1e5, soc_sc, &limits)
+            .step(now_s, 5e4 * f64::from(k % 7) - 1e5, soc_sc, l)
             .p_sc_w;
     }
     assert_eq!(allocations(), before, "step allocated with a plan");

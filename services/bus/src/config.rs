@@ -54,7 +54,10 @@ pub struct BusConfig {
     pub retry: RetryPolicy,
     /// How the actual trip departs from the schedule.
     pub traffic: TrafficParams,
-    /// Onboard guards and default rule.
+    /// Onboard guards and built-in rule: by default the DP's rule at PLF 0.5 on the reference
+    /// route, the paper's pure rule-based strategy (`ems_onboard::Rule::DEFAULT` says where
+    /// it came from; `crates/ems-sim/tests/fallback.rs` checks it against the DP), with the
+    /// fallback's charge-sustaining correction.
     pub controller: ControllerConfig,
     /// Power of the post-trip SC settlement, W (SPEC.md §4.5).
     pub settle_power_w: f64,
@@ -163,6 +166,17 @@ mod tests {
     #[test]
     fn the_default_config_is_valid() {
         BusConfig::default().validate().unwrap();
+    }
+
+    #[test]
+    fn the_bus_ships_the_dp_rule_and_the_sustaining_fallback() {
+        let c = BusConfig::default().controller;
+        assert_eq!(c.default_rule, ems_onboard::Rule::DEFAULT);
+        assert!(c.default_rule.slope > 0.9 && c.default_rule.intercept_w < -20_000.0);
+        assert_eq!(
+            c.fallback_sustain_w_per_soc,
+            ControllerConfig::FALLBACK_SUSTAIN_W_PER_SOC
+        );
     }
 
     #[test]

@@ -77,6 +77,16 @@ impl std::fmt::Display for BusReport {
             self.plans_failed,
             self.errors.total()
         )?;
+        if self.log.rejected_plans.total() > 0 {
+            let reasons: Vec<String> = self
+                .log
+                .rejected_plans
+                .0
+                .iter()
+                .map(|(reason, n)| format!("{reason} {n}"))
+                .collect();
+            writeln!(f, "  rejected  {}", reasons.join(", "))?;
+        }
         write!(
             f,
             "  fallback  {:.0} s on the pure rule",
