@@ -82,6 +82,8 @@ async fn a_bus_trip_over_http_is_the_simulated_trip_given_the_same_plans() {
         dt_s: route.dt_s(),
         poll_every_steps: 60,
         controller: bus.controller.clone(),
+        route_version: None,
+        route_steps: Some(route.steps()),
     };
     let plans: Vec<_> = recording.plans().cloned().collect();
     let log = ems_trip::run_ready(ems_trip::drive(
