@@ -273,7 +273,7 @@ impl Plant {
     /// * Battery: the power at its charge (1 C) and discharge (3 C) current
     ///   limits, over battery SOC 0..1 in 0.1 % steps (the open-circuit voltage
     ///   and resistance tables are piecewise linear, the step resolves them).
-    ///   Default pack: −320 kW .. +865 kW.
+    ///   Default pack: −336 kW .. +860 kW.
     /// * Supercapacitor: the power at its current limit at its rated voltage
     ///   (SOC 1), the most it can deliver or absorb at any state. Default pack:
     ///   −467.7 kW .. +439.5 kW (the DP's control grid spans ±439.5 kW).

@@ -455,6 +455,13 @@ fn assert_safe(name: &str, r: &BusReport, no_cloud_usd: f64) {
         c.soc_sc_min,
         c.soc_sc_max
     );
+    // Stricter, and what the onboard guard range is for: the battery is never at its limit on
+    // this route, so nothing forces SOC_sc below the 0.51 guard.
+    assert!(
+        c.soc_sc_min >= 0.51 - 1e-9,
+        "{name}: SOC_sc {} below the guard",
+        c.soc_sc_min
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
