@@ -212,6 +212,8 @@ pub struct FleetReport {
     pub errors: ErrorCounts,
     /// Simulated seconds on the pure rule, summed over buses.
     pub fallback_s_total: f64,
+    /// Plans the buses' acceptance check refused, by reason, over every trip.
+    pub rejected_plans: ems_trip::RejectedPlans,
     /// Mean over buses of the settled cost of everything the bus drove, USD.
     pub cost_usd_mean: f64,
     pub soc_sc_min: f64,
@@ -247,6 +249,12 @@ impl std::fmt::Display for FleetReport {
             f,
             "  errors    timeout {}, connect {}, 4xx {}, 5xx {}, 503 {}",
             e.timeout, e.connect, e.http_4xx, e.http_5xx, e.rejected_503
+        )?;
+        writeln!(
+            f,
+            "  rejected  {} plans by the onboard check {:?}",
+            self.rejected_plans.total(),
+            self.rejected_plans.0
         )?;
         writeln!(f, "  fallback  {:.0} s in total", self.fallback_s_total)?;
         writeln!(
@@ -460,6 +468,12 @@ pub async fn run_fleet_reporting(
         latency_ms: stats.latency_ms(),
         errors: stats.counters.errors(),
         fallback_s_total: trips.iter().map(|t| t.log.fallback_s).sum(),
+        rejected_plans: trips
+            .iter()
+            .fold(ems_trip::RejectedPlans::default(), |mut all, t| {
+                all.merge(&t.log.rejected_plans);
+                all
+            }),
         cost_usd_mean: per_bus_cost.iter().sum::<f64>() / per_bus_cost.len().max(1) as f64,
         soc_sc_min: fold(f64::INFINITY, f64::min, |t| t.cost.soc_sc_min),
         soc_sc_max: fold(f64::NEG_INFINITY, f64::max, |t| t.cost.soc_sc_max),
@@ -502,6 +516,7 @@ mod tests {
             latency_ms: LatencyMs::default(),
             errors: ErrorCounts::default(),
             fallback_s_total: 0.0,
+            rejected_plans: Default::default(),
             cost_usd_mean: 0.0,
             soc_sc_min: 0.8,
             soc_sc_max: 0.8,
@@ -522,6 +537,7 @@ mod tests {
                 "latency_ms",
                 "plans",
                 "plans_per_s",
+                "rejected_plans",
                 "soc_sc_max",
                 "soc_sc_min"
             ]

@@ -25,6 +25,8 @@ async fn a_small_fleet_runs_without_errors() {
     cloud.stop().await.unwrap();
 
     assert_eq!(report.errors.total(), 0, "{:?}", report.errors);
+    // The cloud's plans are valid: the buses' acceptance check refuses none of them.
+    assert_eq!(report.rejected_plans.total(), 0, "{report}");
     assert_eq!(report.buses, 6);
     // Three polls per bus in 180 s, one more for each trip that ended and began again.
     assert!(report.plans >= 18, "{report}");
@@ -52,11 +54,12 @@ async fn a_small_fleet_runs_without_errors() {
         "latency_ms",
         "errors",
         "fallback_s_total",
+        "rejected_plans",
         "cost_usd_mean",
         "soc_sc_min",
         "soc_sc_max",
     ] {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
-    assert_eq!(json.as_object().unwrap().len(), 10);
+    assert_eq!(json.as_object().unwrap().len(), 11);
 }
