@@ -1,6 +1,7 @@
 //! Property tests over arbitrary finite inputs: the power balance always closes, the hard
-//! limits are never exceeded, nothing is unserved when the stores can serve the demand, and
-//! a balanced reference is reproduced exactly when the demand matches the prediction.
+//! limits are never exceeded, nothing is unserved when the stores can serve the demand, the SC
+//! leaves its guard range only when the battery is at its own limit, and a balanced reference
+//! is reproduced exactly when the demand matches the prediction.
 
 use ems_onboard::{
     follow_reference, pure_rule, ControllerConfig, Mode, OnboardController, PowerLimits, Reference,
@@ -104,6 +105,45 @@ proptest! {
             pure_rule(p_demand_w, r, s, &cfg, &l),
         ] {
             check_invariants(p_demand_w, &l, &split)?;
+        }
+    }
+
+    #[test]
+    fn the_sc_leaves_its_guard_range_only_when_the_battery_is_at_its_limit(
+        now_s in -10.0..100.0f64,
+        p_demand_w in power(),
+        s in soc(),
+        l in limits(),
+        (u, v) in (0.0..=1.0f64, 0.0..=1.0f64),
+        r in rule(),
+        sc_ref in power(),
+        install in any::<bool>(),
+    ) {
+        // A guard range inside the hard SC range, as `ems_plant::Plant::guarded_limits` gives.
+        let at = |x: f64| l.p_sc_min_w + x * (l.p_sc_max_w - l.p_sc_min_w);
+        let (g_min, g_max) = (at(u.min(v)), at(u.max(v)));
+        let l = l.with_sc_guard(g_min, g_max).unwrap();
+        let mut ctl = OnboardController::new(ControllerConfig::default()).unwrap();
+        ctl.set_soc_sc_target(0.8).unwrap();
+        if install {
+            ctl.install_reference(Reference {
+                start_s: 0.0,
+                dt_s: 1.0,
+                valid_for_s: 30.0,
+                p_demand_ref_w: vec![1e5; 40],
+                p_bat_ref_w: vec![1e5 - sc_ref; 40],
+                p_sc_ref_w: vec![sc_ref; 40],
+                rule: Some(r),
+            }).unwrap();
+        }
+        let split = ctl.step(now_s, p_demand_w, s, &l);
+        check_invariants(p_demand_w, &l, &split)?;
+        if split.p_sc_w < g_min || split.p_sc_w > g_max {
+            prop_assert!(
+                split.p_bat_w == l.p_bat_min_w || split.p_bat_w == l.p_bat_max_w,
+                "SC {} outside its guard range [{g_min}, {g_max}] with the battery at {} in [{}, {}]",
+                split.p_sc_w, split.p_bat_w, l.p_bat_min_w, l.p_bat_max_w
+            );
         }
     }
 
