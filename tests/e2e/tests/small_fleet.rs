@@ -37,6 +37,9 @@ async fn a_small_fleet_runs_without_errors() {
         report.soc_sc_min >= 0.5 - 1e-9 && report.soc_sc_max <= 1.0,
         "{report}"
     );
+    // The onboard guard range holds: no bus reaches the 0.50 floor, whatever its plans asked
+    // (the battery, far from its 3 C, never forces the SC past the 0.51 guard).
+    assert!(report.soc_sc_min >= 0.51 - 1e-9, "{report}");
     assert!(report.cost_usd_mean > 0.0 && report.cost_usd_mean.is_finite());
     let simulated: f64 = report.trips.iter().map(|t| t.to_s - t.from_s).sum();
     assert_eq!(
