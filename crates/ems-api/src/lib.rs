@@ -5,7 +5,8 @@
 //! the two concepts the cloud and the vehicle must agree on from the crates that define them
 //! (the onboard [`Rule`] with its [`SocGuards`], and the cost split [`StageCost`]) instead of
 //! copying them, and converts a plan into the controller's [`Reference`] in one place
-//! ([`PlanResponse::to_reference`]). With the `openapi` feature every type also derives
+//! ([`PlanResponse::to_reference`], and [`PlanResponse::to_offer`] for the vehicle's
+//! acceptance check). With the `openapi` feature every type also derives
 //! `utoipa::ToSchema`, so the cloud can generate its OpenAPI document from the same
 //! definitions the bus compiles against.
 //!
@@ -15,7 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
-pub use ems_onboard::{Reference, Rule, SocGuards};
+pub use ems_onboard::{PlanOffer, Reference, Rule, SocGuards};
 pub use hess_model::StageCost;
 #[cfg(feature = "openapi")]
 use utoipa::ToSchema;
@@ -235,6 +236,10 @@ pub struct PlanResponse {
     pub plan_id: String,
     /// When the plan was made, RFC 3339 (UTC).
     pub issued_at: String,
+    /// Version of the route the plan was computed for (`RouteSummary::version`): a bus
+    /// driving another version of the profile refuses the plan rather than being re-planned
+    /// for a route it does not drive.
+    pub route_version: u64,
     /// How long to follow it before asking again, s.
     pub valid_for_s: f64,
     /// Step of every array, s.
@@ -283,6 +288,18 @@ impl PlanResponse {
             p_bat_ref_w: self.p_bat_ref_w.clone(),
             p_sc_ref_w: self.p_sc_ref_w.clone(),
             rule: self.rule.map(|r| r.rule),
+        }
+    }
+
+    /// The plan as the vehicle's acceptance check sees it ([`ems_onboard::PlanEnvelope::check`]):
+    /// the reference, the planned SOC_sc trajectory and the guards the rule was planned with.
+    pub fn to_offer(&self) -> PlanOffer<'_> {
+        PlanOffer {
+            reference: self.to_reference(),
+            // An empty trajectory is one the cloud did not send (only `full_horizon` plans
+            // carry it).
+            soc_sc_ref: (!self.soc_sc_ref.is_empty()).then_some(self.soc_sc_ref.as_slice()),
+            guards: self.rule.map(|r| r.guards),
         }
     }
 }

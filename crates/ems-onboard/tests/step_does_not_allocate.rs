@@ -1,11 +1,15 @@
 //! The control step runs on the vehicle control unit every second: it must not allocate.
 //! A counting global allocator (per thread, so the test harness does not interfere) proves
-//! it for every mode of the controller.
+//! it for every mode of the controller — and for the plan acceptance check, which runs once
+//! per received plan.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use ems_onboard::{ControllerConfig, OnboardController, PowerLimits, Reference, Rule};
+use ems_onboard::{
+    ControllerConfig, OnboardController, PlanEnvelope, PlanOffer, PowerLimits, Reference, Rule,
+    SocGuards,
+};
 
 struct CountingAllocator;
 
@@ -40,20 +44,41 @@ fn allocations() -> usize {
     ALLOCATIONS.with(Cell::get)
 }
 
+/// The default bus's envelope (what `ems_plant::Plant::envelope` derives), at 1 Hz.
+fn envelope() -> PlanEnvelope {
+    PlanEnvelope {
+        p_bat_min_w: -336_300.0,
+        p_bat_max_w: 860_400.0,
+        p_sc_min_w: -467_700.0,
+        p_sc_max_w: 439_500.0,
+        soc_sc_min: 0.50,
+        soc_sc_max: 0.99,
+        dt_s: 1.0,
+        position_min_s: 0.0,
+        position_max_s: Some(3_600.0),
+        tolerances: Default::default(),
+    }
+}
+
 #[test]
 fn step_allocates_nothing_in_any_mode() {
     let limits = PowerLimits::new(-134_400.0, 403_200.0, -453_600.0, 453_600.0).unwrap();
+    // The trip loop's limits: with the range that keeps SOC_sc inside the guards.
+    let guarded = limits.with_sc_guard(-453_600.0, 20_000.0).unwrap();
     let mut ctl = OnboardController::new(ControllerConfig::default()).unwrap();
+    // The sustaining fallback needs a target.
+    ctl.set_soc_sc_target(0.8).unwrap();
     let mut sink = 0.0;
     let before = allocations();
     // No plan yet: default rule; and the fault paths.
     for (now_s, p_demand_w, soc_sc) in [(0.0, 1e5, 0.8), (0.0, f64::NAN, 0.8), (0.0, 1e5, f64::NAN)]
     {
         sink += ctl.step(now_s, p_demand_w, soc_sc, &limits).p_bat_w;
+        sink += ctl.step(now_s, p_demand_w, soc_sc, &guarded).p_bat_w;
     }
     assert_eq!(allocations(), before, "step allocated without a plan");
 
-    ctl.install_reference(Reference {
+    let reference = Reference {
         start_s: 10.0,
         dt_s: 1.0,
         valid_for_s: 60.0,
@@ -64,15 +89,26 @@ fn step_allocates_nothing_in_any_mode() {
             slope: 0.6,
             intercept_w: -2e3,
         }),
-    })
-    .unwrap();
+    };
+    let soc_sc_ref = vec![0.8; 1201];
+    let offer = PlanOffer {
+        reference,
+        soc_sc_ref: Some(&soc_sc_ref),
+        guards: Some(SocGuards::DEFAULT),
+    };
+    let envelope = envelope();
+    let before = allocations();
+    envelope.check(&offer, 10.0).unwrap();
+    assert_eq!(allocations(), before, "the acceptance check allocated");
+    ctl.offer(offer, &envelope, 10.0).unwrap();
     let before = allocations();
     // Before the plan, following it, after its validity, and at both SOC guards.
     for k in 0..100 {
         let now_s = f64::from(k);
         let soc_sc = 0.45 + 0.006 * f64::from(k);
+        let l = if k % 2 == 0 { &limits } else { &guarded };
         sink += ctl
-            .step(now_s, 5e4 * f64::from(k % 7) - 1e5, soc_sc, &limits)
+            .step(now_s, 5e4 * f64::from(k % 7) - 1e5, soc_sc, l)
             .p_sc_w;
     }
     assert_eq!(allocations(), before, "step allocated with a plan");

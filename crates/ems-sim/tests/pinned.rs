@@ -1,10 +1,9 @@
-//! The proposed strategy in both planning modes reproduces, to 1e-9, the settled costs the
-//! first version of the project computed on the bench's 1200 s synthetic route (true PLF 0.92,
-//! predicted 0.98) — before the planning pipeline and the trip loop were written once for
-//! the cloud, the bus and the simulator. A change of behaviour shows here first.
-//!
-//! The tolerance is 1e-7 of the cost since plans go over the wire at whole watts (the
-//! proposed strategy follows the wire plan): that moved these costs by ~1e-8.
+//! The proposed strategy in both planning modes reproduces the settled costs pinned on the
+//! bench's 1200 s synthetic route (true PLF 0.92, predicted 0.98). A change of behaviour
+//! shows here first. The costs were first pinned by the project's first version; they moved
+//! twice, deliberately: the onboard guard range that keeps SOC_sc at 0.51 (3.488134 →
+//! 3.488439 USD receding, 3.488140 → 3.488425 shared), then plans on the wire at whole watts
+//! (~1e-8 of the cost, hence the tolerance of 1e-7).
 
 use ems_sim::{run_strategy, PlannerConfig, PlanningMode, Scenario, SimConfig, Strategy};
 use hess_model::{BusModel, DriveCycle, SyntheticCycleParams};
@@ -38,10 +37,10 @@ fn assert_pinned(got: f64, pinned: f64) {
 
 #[test]
 fn receding_planning_reproduces_the_pinned_cost() {
-    assert_pinned(settled(PlanningMode::Receding), 3.488133734038942);
+    assert_pinned(settled(PlanningMode::Receding), 3.488438503224673);
 }
 
 #[test]
 fn shared_table_planning_reproduces_the_pinned_cost() {
-    assert_pinned(settled(PlanningMode::Shared), 3.4881401824937956);
+    assert_pinned(settled(PlanningMode::Shared), 3.488424882662855);
 }

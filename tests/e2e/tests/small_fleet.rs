@@ -25,6 +25,8 @@ async fn a_small_fleet_runs_without_errors() {
     cloud.stop().await.unwrap();
 
     assert_eq!(report.errors.total(), 0, "{:?}", report.errors);
+    // The cloud's plans are valid: the buses' acceptance check refuses none of them.
+    assert_eq!(report.rejected_plans.total(), 0, "{report}");
     assert_eq!(report.buses, 6);
     // Three polls per bus in 180 s, one more for each trip that ended and began again.
     assert!(report.plans >= 18, "{report}");
@@ -35,6 +37,9 @@ async fn a_small_fleet_runs_without_errors() {
         report.soc_sc_min >= 0.5 - 1e-9 && report.soc_sc_max <= 1.0,
         "{report}"
     );
+    // The onboard guard range holds: no bus reaches the 0.50 floor, whatever its plans asked
+    // (the battery, far from its 3 C, never forces the SC past the 0.51 guard).
+    assert!(report.soc_sc_min >= 0.51 - 1e-9, "{report}");
     assert!(report.cost_usd_mean > 0.0 && report.cost_usd_mean.is_finite());
     let simulated: f64 = report.trips.iter().map(|t| t.to_s - t.from_s).sum();
     assert_eq!(
@@ -52,11 +57,12 @@ async fn a_small_fleet_runs_without_errors() {
         "latency_ms",
         "errors",
         "fallback_s_total",
+        "rejected_plans",
         "cost_usd_mean",
         "soc_sc_min",
         "soc_sc_max",
     ] {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
-    assert_eq!(json.as_object().unwrap().len(), 10);
+    assert_eq!(json.as_object().unwrap().len(), 11);
 }
