@@ -2,6 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Most supercapacitor power levels of a grid (a value table stores control indices as u16).
+pub const MAX_CONTROL_LEVELS: usize = 65_533;
+
 /// The discretisation of state and control.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -190,11 +193,14 @@ impl DpConfig {
                 format!("{} must be in 3..=100000", g.soc_sc_points),
             );
         }
-        if !(3..=100_001).contains(&g.control_levels) || g.control_levels.is_multiple_of(2) {
+        // The table stores each state's optimal control as a u16 (u16::MAX: none).
+        if !(3..=MAX_CONTROL_LEVELS).contains(&g.control_levels)
+            || g.control_levels.is_multiple_of(2)
+        {
             return bad(
                 "grid.control_levels",
                 format!(
-                    "{} must be odd and in 3..=100001 (P_sc = 0 must be on the grid)",
+                    "{} must be odd and in 3..={MAX_CONTROL_LEVELS} (P_sc = 0 must be on the grid)",
                     g.control_levels
                 ),
             );

@@ -5,6 +5,7 @@ use hess_model::StageCost;
 use serde::{Deserialize, Serialize};
 
 use crate::config::DpError;
+use crate::kernel::NO_CONTROL;
 use crate::solver::{interpolate, ValueTable};
 
 /// One step of a plan.
@@ -103,33 +104,25 @@ impl ValueTable {
         self.roll_out_with(start_step, soc_sc, max_steps, Search::Full)
     }
 
-    /// The controls worth evaluating from continuous state `x`: those between
-    /// the optimal controls of the two grid states around `x`, widened by
-    /// [`BRACKET_MARGIN`] levels on each side. The optimal policy moves smoothly
-    /// with the state, so the continuous optimum lies there; searching ~10
-    /// controls instead of ~200 makes a roll-out (one per bus per minute in the
-    /// cloud) an order of magnitude cheaper.
-    fn bracket(
-        &self,
-        x: f64,
-        bat_cost: &[f64],
-        blo: usize,
-        bhi: usize,
-        next: &[f64],
-    ) -> (usize, usize) {
+    /// The controls worth evaluating from continuous state `x` at step `k`: those between
+    /// the optimal controls of the two grid states around `x` (stored by the backward pass),
+    /// widened by [`BRACKET_MARGIN`] levels on each side. The optimal policy moves smoothly
+    /// with the state, so the continuous optimum lies there; searching ~10 controls instead
+    /// of ~200 makes a roll-out (one per bus per minute in the cloud) an order of magnitude
+    /// cheaper.
+    fn bracket(&self, k: usize, x: f64, blo: usize, bhi: usize) -> (usize, usize) {
         let ns = self.soc_grid().len();
-        let nc = self.p_sc_grid().len();
         let pos = (x - self.soc_grid()[0]) / self.grid_step();
         let i = (pos.floor().max(0.0) as usize).min(ns - 2);
-        let st = &self.setup.sc;
-        match (
-            st.argmin(i, nc, bat_cost, blo, bhi, next),
-            st.argmin(i + 1, nc, bat_cost, blo, bhi, next),
-        ) {
-            (Some(a), Some(b)) => (
-                a.min(b).saturating_sub(BRACKET_MARGIN).max(blo),
-                (a.max(b) + BRACKET_MARGIN + 1).min(bhi),
-            ),
+        let row = &self.policy[k * ns..(k + 1) * ns];
+        match (row[i], row[i + 1]) {
+            (a, b) if a != NO_CONTROL && b != NO_CONTROL => {
+                let (a, b) = (usize::from(a), usize::from(b));
+                (
+                    a.min(b).saturating_sub(BRACKET_MARGIN).max(blo),
+                    (a.max(b) + BRACKET_MARGIN + 1).min(bhi),
+                )
+            }
             // A neighbour with no feasible control: search everything.
             _ => (blo, bhi),
         }
@@ -189,7 +182,7 @@ impl ValueTable {
             let (jlo, jhi) = if search == Search::Full {
                 (blo, bhi)
             } else {
-                self.bracket(x, bat_cost, blo, bhi, next)
+                self.bracket(k, x, blo, bhi)
             };
             let mut best: Option<(f64, usize, f64, f64)> = None;
             for (j, (&p_sc, &b)) in self

@@ -32,33 +32,6 @@ pub(crate) struct ScTable {
 }
 
 impl ScTable {
-    /// The control the backward pass would choose at grid state `i` of a step
-    /// whose battery side is `bat` (feasible `blo..bhi`) and whose next value row
-    /// is `next` (the first strict minimum); `None` if no control is feasible there.
-    pub(crate) fn argmin(
-        &self,
-        i: usize,
-        nc: usize,
-        bat: &[f64],
-        blo: usize,
-        bhi: usize,
-        next: &[f64],
-    ) -> Option<usize> {
-        let lo = (self.lo[i] as usize).max(blo);
-        let hi = (self.hi[i] as usize).min(bhi);
-        let base = i * nc;
-        let mut best = (f64::INFINITY, None);
-        for (j, &b) in bat.iter().enumerate().take(hi).skip(lo) {
-            let q = base + j;
-            let m = self.idx[q] as usize;
-            let c = b + self.cost[q] + next[m] + self.w[q] * (next[m + 1] - next[m]);
-            if c < best.0 {
-                best = (c, Some(j));
-            }
-        }
-        best.1
-    }
-
     fn bytes(&self) -> usize {
         (self.lo.len() + self.hi.len() + self.idx.len()) * 4 + (self.w.len() + self.cost.len()) * 8
     }
@@ -184,6 +157,36 @@ const SHARED_SETUPS: usize = 4;
 
 static SHARED: Mutex<Vec<Arc<DpSetup>>> = Mutex::new(Vec::new());
 
+/// [`DpSetup::shared`] on the cache `cache` (a test can use its own).
+fn shared_in(
+    cache: &Mutex<Vec<Arc<DpSetup>>>,
+    model: &BusModel,
+    config: &DpConfig,
+) -> Result<Arc<DpSetup>, DpError> {
+    config.validate()?;
+    // A poisoned lock only means another thread panicked while holding it; the
+    // list is still a valid cache.
+    let lookup = |list: &mut Vec<Arc<DpSetup>>| {
+        let pos = list.iter().position(|s| s.fits(model, config))?;
+        let s = list.remove(pos);
+        list.insert(0, s.clone());
+        Some(s)
+    };
+    if let Some(s) = lookup(&mut cache.lock().unwrap_or_else(|e| e.into_inner())) {
+        return Ok(s);
+    }
+    // Built without the lock: other threads' solves need not wait. Two threads
+    // may build the same setup at once; the first to insert it wins, so every
+    // caller ends up sharing one.
+    let built = Arc::new(DpSetup::build(model, config));
+    let mut list = cache.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(s) = lookup(&mut list) {
+        return Ok(s);
+    }
+    list.insert(0, built.clone());
+    list.truncate(SHARED_SETUPS);
+    Ok(built)
+}
 impl DpSetup {
     /// Builds the setup for `model` and the grid and time step of `config`
     /// (its terminal condition is a per-solve setting and is not used).
@@ -196,22 +199,7 @@ impl DpSetup {
     /// model, grid and time step if the process still keeps it (the last
     /// four are kept).
     pub fn shared(model: &BusModel, config: &DpConfig) -> Result<Arc<Self>, DpError> {
-        config.validate()?;
-        // A poisoned lock only means another thread panicked while holding
-        // it; the list is still a valid cache.
-        let mut cache = SHARED.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(pos) = cache.iter().position(|s| s.fits(model, config)) {
-            let s = cache.remove(pos);
-            cache.insert(0, s.clone());
-            return Ok(s);
-        }
-        drop(cache);
-        // Built without the lock: other threads' solves need not wait.
-        let s = Arc::new(Self::build(model, config));
-        let mut cache = SHARED.lock().unwrap_or_else(|e| e.into_inner());
-        cache.insert(0, s.clone());
-        cache.truncate(SHARED_SETUPS);
-        Ok(s)
+        shared_in(&SHARED, model, config)
     }
 
     /// Whether this setup is the one for `model` and `config`'s grid and time step.
@@ -436,4 +424,29 @@ fn build_cert(model: &BusModel, st: &ScTable, soc_grid: &[f64], nc: usize, dx: f
         c.levels += 1;
     }
     c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shared_setup_is_built_once_and_the_least_recent_is_dropped() {
+        let cache = Mutex::new(Vec::new());
+        let model = BusModel::default();
+        let cfg = DpConfig::default();
+        let a = shared_in(&cache, &model, &cfg).unwrap();
+        let b = shared_in(&cache, &model.clone(), &cfg).unwrap();
+        assert!(Arc::ptr_eq(&a, &b));
+        // SHARED_SETUPS other grids push it out; then it is built anew.
+        for extra in 0..SHARED_SETUPS {
+            let mut other = cfg.clone();
+            other.grid.soc_sc_points = 21 + 2 * extra;
+            other.grid.control_levels = 11;
+            shared_in(&cache, &model, &other).unwrap();
+        }
+        let c = shared_in(&cache, &model, &cfg).unwrap();
+        assert!(!Arc::ptr_eq(&a, &c));
+        assert!(c.fits(&model, &cfg));
+    }
 }

@@ -32,7 +32,13 @@ const MAX_MOVES: usize = 8;
 const CHAINS: usize = 2;
 
 /// Runs the kernel over states `i0 .. i0 + out.len()`.
-pub(super) fn certified(c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Counters) {
+pub(super) fn certified(
+    c: &StepCtx<'_>,
+    i0: usize,
+    out: &mut [f64],
+    args: &mut [super::Arg],
+    n: &mut Counters,
+) {
     assert!(
         super::avx512_detected(),
         "AVX-512 kernel without AVX-512F/VL"
@@ -40,11 +46,17 @@ pub(super) fn certified(c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Cou
     debug_assert!(c.next.len() >= c.sc.lo.len() + super::NEXT_PAD);
     // SAFETY: AVX-512F/VL are present (asserted above), which is all the
     // target features of `states` require.
-    unsafe { states(c, i0, out, n) }
+    unsafe { states(c, i0, out, args, n) }
 }
 
 #[target_feature(enable = "avx512f,avx512vl")]
-unsafe fn states(c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Counters) {
+unsafe fn states(
+    c: &StepCtx<'_>,
+    i0: usize,
+    out: &mut [f64],
+    args: &mut [super::Arg],
+    n: &mut Counters,
+) {
     let len = out.len().div_ceil(CHAINS);
     let mut prev = [NONE; CHAINS];
     let mut counters = *n;
@@ -55,6 +67,7 @@ unsafe fn states(c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Counters) 
                 // SAFETY: same target features as this function.
                 let (v, a) = unsafe { one(c, i0 + o, *p, &mut counters) };
                 out[o] = v;
+                args[o] = super::store_arg(a);
                 *p = a;
             }
         }

@@ -255,30 +255,6 @@ impl StepCtx<'_> {
         self.bat[j] + self.sc.cost[q] + self.next[m] + self.sc.w[q] * self.dv[m]
     }
 
-    /// Minimum over controls lo..hi of state i (∞ if none is finite).
-    #[inline(always)]
-    fn scan_min(&self, i: usize, lo: usize, hi: usize) -> f64 {
-        let mut best = INF;
-        if lo < hi {
-            let base = i * self.nc;
-            let idx = &self.sc.idx[base + lo..base + hi];
-            let w = &self.sc.w[base + lo..base + hi];
-            let sc_cost = &self.sc.cost[base + lo..base + hi];
-            let bc = &self.bat[lo..hi];
-            for q in 0..idx.len() {
-                let m = idx[q] as usize;
-                // A control landing exactly on a grid point whose right
-                // neighbour is infeasible gives 0·∞ = NaN and is skipped
-                // (NaN never compares less): conservative, and only at the
-                // border of the feasible region, which the soft SOC
-                // constraints keep empty in practice.
-                let c = bc[q] + sc_cost[q] + self.next[m] + w[q] * self.dv[m];
-                best = if c < best { c } else { best };
-            }
-        }
-        best
-    }
-
     /// First strict minimum over lo..hi and its control (`NONE` if none is finite).
     #[inline(always)]
     fn scan_arg(&self, i: usize, lo: usize, hi: usize) -> (f64, usize) {
@@ -364,37 +340,66 @@ impl StepCtx<'_> {
     }
 }
 
+/// The stored form of a control index: [`NO_CONTROL`] for none.
+pub(crate) type Arg = u16;
+
+/// A state with no feasible control, in a stored policy.
+pub(crate) const NO_CONTROL: Arg = Arg::MAX;
+
+/// `arg` (a control index or [`NONE`]) in its stored form; the grid validation keeps
+/// control indices below [`NO_CONTROL`].
+#[inline(always)]
+pub(crate) fn store_arg(arg: usize) -> Arg {
+    if arg == NONE {
+        NO_CONTROL
+    } else {
+        arg as Arg
+    }
+}
+
 /// Runs kernel `k` over states `i0 .. i0 + out.len()` of one step, writing
-/// their minima to `out`. The states form one warm-start chain.
-pub(crate) fn run(k: Resolved, c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Counters) {
+/// their minima to `out` and their (first) minimising controls to `args`. The
+/// states form one warm-start chain.
+pub(crate) fn run(
+    k: Resolved,
+    c: &StepCtx<'_>,
+    i0: usize,
+    out: &mut [f64],
+    args: &mut [Arg],
+    n: &mut Counters,
+) {
+    debug_assert_eq!(out.len(), args.len());
     match k {
-        Resolved::Exhaustive => exhaustive(c, i0, out, n),
-        Resolved::Certified => certified(c, i0, out, n),
+        Resolved::Exhaustive => exhaustive(c, i0, out, args, n),
+        Resolved::Certified => certified(c, i0, out, args, n),
         Resolved::CertifiedAvx512 => {
             #[cfg(target_arch = "x86_64")]
-            avx512::certified(c, i0, out, n);
+            avx512::certified(c, i0, out, args, n);
             #[cfg(not(target_arch = "x86_64"))]
             unreachable!("AVX-512 is never detected off x86_64");
         }
     }
 }
 
-fn exhaustive(c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Counters) {
-    for (o, v) in out.iter_mut().enumerate() {
+fn exhaustive(c: &StepCtx<'_>, i0: usize, out: &mut [f64], args: &mut [Arg], n: &mut Counters) {
+    for (o, (v, a)) in out.iter_mut().zip(args.iter_mut()).enumerate() {
         let (lo, hi) = c.range(i0 + o);
         if lo < hi {
             n.states_scanned += 1;
             n.evals += (hi - lo) as u64;
         }
-        *v = c.scan_min(i0 + o, lo, hi);
+        let (best, arg) = c.scan_arg(i0 + o, lo, hi);
+        *v = best;
+        *a = store_arg(arg);
     }
 }
 
-fn certified(c: &StepCtx<'_>, i0: usize, out: &mut [f64], n: &mut Counters) {
+fn certified(c: &StepCtx<'_>, i0: usize, out: &mut [f64], args: &mut [Arg], n: &mut Counters) {
     let mut prev = NONE;
-    for (o, v) in out.iter_mut().enumerate() {
+    for (o, (v, a)) in out.iter_mut().zip(args.iter_mut()).enumerate() {
         let (best, arg) = certified_state(c, i0 + o, prev, n);
         *v = best;
+        *a = store_arg(arg);
         prev = arg;
     }
 }
