@@ -4,8 +4,10 @@
 //! timeout). A solve that cannot finish before then is worth nothing to it: the bus falls
 //! back to its rule at the timeout and asks again later. So instead of a fixed queue bound
 //! the service estimates, when a solve is asked for, when it would finish — the solves
-//! already admitted, shared out over the workers, each taking the measured mean solve time —
-//! and refuses at once (503 + `Retry-After`) the one that would finish too late. A solve
+//! already admitted, shared out over the workers, each taking a pessimistic solve time (the
+//! running mean plus twice the running mean deviation) — and refuses at once (503 +
+//! `Retry-After`) the one that would finish after [`BUDGET_SHARE`] of the client's budget
+//! (the rest is for the roll-out, the answer's way back and the estimate's error). A solve
 //! that waited in the queue past its deadline anyway (the estimate was short) is dropped
 //! when a worker picks it up, in receding mode; a shared-mode table is still solved, as it
 //! serves every later bus of its condition.
@@ -13,8 +15,11 @@
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 
-/// Weight of the newest solve time in the running mean.
+/// Weight of the newest solve time in the running mean and deviation.
 const EWMA_WEIGHT: f64 = 0.2;
+
+/// Share of the client's remaining wait a solve may take to be admitted.
+pub const BUDGET_SHARE: f64 = 0.8;
 
 /// The admission state of one DP pool.
 #[derive(Debug)]
@@ -24,6 +29,8 @@ pub struct Admission {
     pending: AtomicUsize,
     /// Running mean of the solve time, s, as f64 bits; 0 until the first solve is measured.
     mean_solve_s: AtomicU64,
+    /// Running mean absolute deviation of the solve time, s, as f64 bits.
+    dev_solve_s: AtomicU64,
 }
 
 /// Why a solve was refused: what the 503 says.
@@ -74,6 +81,7 @@ impl Admission {
             workers: workers.max(1),
             pending: AtomicUsize::new(0),
             mean_solve_s: AtomicU64::new(0),
+            dev_solve_s: AtomicU64::new(0),
         }
     }
 
@@ -81,6 +89,13 @@ impl Admission {
     pub fn mean_solve_s(&self) -> Option<f64> {
         let s = f64::from_bits(self.mean_solve_s.load(Ordering::Relaxed));
         (s > 0.0).then_some(s)
+    }
+
+    /// The solve time admission plans with: mean plus twice the mean deviation, s (`None`
+    /// before the first solve).
+    pub fn planned_solve_s(&self) -> Option<f64> {
+        let dev = f64::from_bits(self.dev_solve_s.load(Ordering::Relaxed));
+        self.mean_solve_s().map(|m| m + 2.0 * dev)
     }
 
     /// Solves admitted and not finished.
@@ -93,7 +108,12 @@ impl Admission {
     /// it free.
     pub fn try_admit(self: &Arc<Self>, budget_s: f64) -> Result<AdmitTicket, Refusal> {
         let ahead = self.pending.fetch_add(1, Ordering::AcqRel);
-        match decide(ahead, self.workers, self.mean_solve_s(), budget_s) {
+        match decide(
+            ahead,
+            self.workers,
+            self.planned_solve_s(),
+            BUDGET_SHARE * budget_s,
+        ) {
             Ok(()) => Ok(AdmitTicket {
                 admission: self.clone(),
             }),
@@ -109,13 +129,17 @@ impl Admission {
         if !(solve_s.is_finite() && solve_s >= 0.0) {
             return;
         }
-        // A lost race drops one sample from the mean; nothing else depends on it.
-        let old = self.mean_solve_s();
-        let new = match old {
-            None => solve_s.max(f64::MIN_POSITIVE),
-            Some(m) => (m + EWMA_WEIGHT * (solve_s - m)).max(f64::MIN_POSITIVE),
+        // A lost race drops one sample from the means; nothing else depends on them.
+        let dev = f64::from_bits(self.dev_solve_s.load(Ordering::Relaxed));
+        let (mean, dev) = match self.mean_solve_s() {
+            None => (solve_s.max(f64::MIN_POSITIVE), 0.0),
+            Some(m) => (
+                (m + EWMA_WEIGHT * (solve_s - m)).max(f64::MIN_POSITIVE),
+                dev + EWMA_WEIGHT * ((solve_s - m).abs() - dev),
+            ),
         };
-        self.mean_solve_s.store(new.to_bits(), Ordering::Relaxed);
+        self.mean_solve_s.store(mean.to_bits(), Ordering::Relaxed);
+        self.dev_solve_s.store(dev.to_bits(), Ordering::Relaxed);
     }
 }
 
@@ -169,9 +193,11 @@ mod tests {
         assert_eq!(a.mean_solve_s(), Some(0.5));
         a.record_solve(1.5);
         assert!((a.mean_solve_s().unwrap() - 0.7).abs() < 1e-12);
-        let _t = a.try_admit(1.0).unwrap();
-        // One ahead on one worker: 1.4 s > 1 s.
-        assert!(a.try_admit(1.0).is_err());
-        assert!(a.try_admit(1.5).is_ok());
+        // Mean 0.7 s, mean deviation 0.2 s: planned 1.1 s per solve.
+        assert!((a.planned_solve_s().unwrap() - 1.1).abs() < 1e-12);
+        let _t = a.try_admit(1.4).unwrap();
+        // One ahead on one worker: 2.2 s > 0.8 × 2.7 s; admitted with 0.8 × 2.8 s.
+        assert!(a.try_admit(2.7).is_err());
+        assert!(a.try_admit(2.8).is_ok());
     }
 }

@@ -344,8 +344,9 @@ async fn a_receding_solve_whose_client_gave_up_in_the_queue_is_not_run() {
     let held =
         tokio::spawn(async move { s2.post("/v1/plan", &plan_request("bus-a", 10.0, 0.8)).await });
     wait_for_queue_depth(&srv, 1).await;
-    // Admitted (two solve times fit in its deadline), then held past it behind the gate.
-    let deadline_ms = (2.0 * solve_ms).ceil() as u64 + 2000;
+    // Admitted (two solve times fit in its deadline with room), then held past it behind
+    // the gate.
+    let deadline_ms = (3.0 * solve_ms).ceil() as u64 + 2000;
     let (status, _, v) = srv
         .post_with_deadline(
             "/v1/plan",
