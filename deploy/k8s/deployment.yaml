@@ -1,4 +1,5 @@
-# ems-cloud: stateless planning replicas; scaling out is adding pods.
+# ems-cloud: planning replicas sharing one PostgreSQL store (URL and tokens from the
+# Secret `ems-secrets`); scaling out is adding pods.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -15,8 +16,8 @@ spec:
       labels:
         app.kubernetes.io/name: ems-cloud
     spec:
-      # Longer than the request deadline (EMS_REQUEST_TIMEOUT_MS = 10 s), so
-      # in-flight plans finish after SIGTERM.
+      # Longer than the request deadline (EMS_REQUEST_TIMEOUT_MS = 10 s) and the drain
+      # (EMS_SHUTDOWN_GRACE_S = 20 s), so in-flight plans finish after SIGTERM.
       terminationGracePeriodSeconds: 30
       securityContext:
         runAsNonRoot: true
@@ -41,6 +42,30 @@ spec:
               value: "10000"
             - name: EMS_PLANNING
               value: shared
+            - name: EMS_SHUTDOWN_GRACE_S
+              value: "20"
+            - name: EMS_LOG_FORMAT
+              value: json
+            - name: EMS_DATABASE_URL
+              valueFrom:
+                secretKeyRef:
+                  name: ems-secrets
+                  key: database-url
+            - name: EMS_FLEET_TOKENS
+              valueFrom:
+                secretKeyRef:
+                  name: ems-secrets
+                  key: fleet-tokens
+            - name: EMS_ADMIN_TOKENS
+              valueFrom:
+                secretKeyRef:
+                  name: ems-secrets
+                  key: admin-tokens
+            - name: EMS_VIEWER_TOKENS
+              valueFrom:
+                secretKeyRef:
+                  name: ems-secrets
+                  key: viewer-tokens
           readinessProbe:
             httpGet:
               path: /readyz

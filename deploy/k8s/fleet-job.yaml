@@ -30,6 +30,11 @@ spec:
               value: "600"
             - name: EMS_HEALTH_BIND
               value: "0.0.0.0:9090"
+            - name: EMS_TOKEN
+              valueFrom:
+                secretKeyRef:
+                  name: ems-secrets
+                  key: fleet-token
           resources:
             requests:
               cpu: 500m

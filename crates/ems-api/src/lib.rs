@@ -42,6 +42,24 @@ pub fn valid_route_id(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
 }
 
+/// Whether `name` is a vehicle-type name the API accepts: the route-id alphabet (it is a path
+/// segment too).
+pub fn valid_vehicle_type(name: &str) -> bool {
+    valid_route_id(name)
+}
+
+/// The vehicle type a plan is made for when the request names none: the paper's bus
+/// (`hess_model::HessParams::default()`, SPEC.md).
+pub const DEFAULT_VEHICLE_TYPE: &str = "paper-bus";
+
+/// Longest trip id, characters.
+pub const MAX_TRIP_ID_CHARS: usize = 128;
+
+/// Whether `id` is a trip id the API accepts: 1..=128 printable characters.
+pub fn valid_trip_id(id: &str) -> bool {
+    (1..=MAX_TRIP_ID_CHARS).contains(&id.chars().count()) && !id.chars().any(char::is_control)
+}
+
 /// Whether `id` is a bus id the API accepts: 1..=64 printable characters.
 pub fn valid_bus_id(id: &str) -> bool {
     (1..=MAX_ID_CHARS).contains(&id.chars().count()) && !id.chars().any(char::is_control)
@@ -119,6 +137,9 @@ pub struct PlanRequest {
     /// default the service's target ([`DEFAULT_SOC_SC_TARGET`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub soc_sc_target: Option<f64>,
+    /// The bus's vehicle type (see `GET /v1/vehicle-types`); default [`DEFAULT_VEHICLE_TYPE`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle_type: Option<String>,
 }
 
 /// The onboard rule of a plan: `P_sc = slope·P_demand + intercept_w` (§3.2.2-3.2.3), how well
@@ -215,6 +236,10 @@ pub struct PlanResponse {
     pub plan_id: String,
     /// When the plan was made, RFC 3339 (UTC).
     pub issued_at: String,
+    /// Version of the route the plan was computed for (`RouteSummary::version`): a bus
+    /// driving another version of the profile refuses the plan rather than being re-planned
+    /// for a route it does not drive.
+    pub route_version: u64,
     /// How long to follow it before asking again, s.
     pub valid_for_s: f64,
     /// Step of every array, s.
@@ -227,6 +252,8 @@ pub struct PlanResponse {
     pub plf_model: String,
     /// Which PLF the plan used.
     pub plf_source: PlfSource,
+    /// Version of the PLF model that predicted `predicted_plf`.
+    pub model_version: u64,
     /// Predicted HESS demand per step, W (up to the 1200 s horizon, clipped at the trip end).
     pub p_demand_ref_w: Vec<f64>,
     /// Battery power reference per step, W. `p_bat_ref_w + p_sc_ref_w = p_demand_ref_w`.
@@ -377,6 +404,196 @@ pub struct Health {
     /// The PLF model in use, once ready.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
+}
+
+/// One stored version of a route.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct RouteVersion {
+    /// Version number (1, 2, …; never reused).
+    pub version: u64,
+    /// `builtin`, `file` (the routes directory) or `api` (a `PUT`).
+    pub source: String,
+    /// Number of 1 Hz speed samples.
+    pub samples: u64,
+    /// When it was stored, RFC 3339 (UTC).
+    pub created_at: String,
+}
+
+/// `GET /v1/routes/{id}/versions` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct RouteVersions {
+    /// Route id.
+    pub id: String,
+    /// Every stored version, oldest first (superseded versions older than the retention are pruned).
+    pub versions: Vec<RouteVersion>,
+}
+
+/// A vehicle type as listed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct VehicleTypeSummary {
+    /// Name (the route-id alphabet), e.g. `paper-bus`.
+    pub name: String,
+    /// Version, incremented by every `PUT` that changes the parameters.
+    pub version: u64,
+    /// When this version was stored, RFC 3339 (UTC).
+    pub created_at: String,
+}
+
+/// `GET /v1/vehicle-types` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct VehicleTypeList {
+    /// Every vehicle type, by name.
+    pub vehicle_types: Vec<VehicleTypeSummary>,
+}
+
+/// `GET /v1/vehicle-types/{name}` answer (and `PUT`'s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct VehicleTypeDetail {
+    /// Summary facts.
+    pub summary: VehicleTypeSummary,
+    /// Vehicle, battery, supercapacitor and cost parameters (`hess_model::HessParams`, SI
+    /// units in the field names). A `PUT` body is this object alone; missing fields take the
+    /// paper's values.
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
+    pub params: hess_model::HessParams,
+}
+
+/// A registered PLF model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct ModelSummary {
+    /// Version (1, 2, … in registration order); plans carry it as `model_version`.
+    pub version: u64,
+    /// Human-readable name.
+    pub name: String,
+    /// Learner: `average`, `tree`, `gbdt` or `nn`.
+    pub kind: String,
+    /// Bus line it predicts.
+    pub line: u32,
+    /// First and last training days, `YYYY-MM-DD`.
+    pub trained_from: String,
+    pub trained_to: String,
+    /// Validation figures, e.g. `holdout_rmse_pp` (PLF percentage points).
+    pub metrics: std::collections::BTreeMap<String, f64>,
+    /// True for the model plans are made with.
+    pub active: bool,
+    /// When it was registered, RFC 3339 (UTC).
+    pub created_at: String,
+}
+
+/// `GET /v1/models` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct ModelList {
+    /// Every registered model, oldest first.
+    pub models: Vec<ModelSummary>,
+}
+
+/// `POST /v1/trips`: what one trip did, sent by the bus when the trip ends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TripReport {
+    /// The reporting bus (1..=64 characters).
+    pub bus_id: String,
+    /// The bus's id of the trip (1..=128 characters); with `bus_id` it makes the report
+    /// idempotent: a re-sent report is recognised, never counted twice.
+    pub trip_id: String,
+    /// The route driven.
+    pub route_id: String,
+    /// When the trip started, RFC 3339 with offset.
+    pub trip_start: String,
+    /// Trip positions driven, s: `[from_s, to_s)`.
+    pub from_s: f64,
+    pub to_s: f64,
+    /// Cost of the trip as driven, USD (aging, electric, penalty).
+    pub cost: StageCost,
+    /// Cost after settling SOC_sc back to the target, USD.
+    pub settled_usd: f64,
+    /// Simulated seconds on the pure rule (no valid plan).
+    pub fallback_s: f64,
+    /// Plans the vehicle refused, by reason.
+    #[serde(default)]
+    pub rejected_plans: std::collections::BTreeMap<String, u64>,
+    /// Plans the vehicle installed.
+    #[serde(default)]
+    pub plans_installed: u64,
+    /// Passenger load factor measured on board, fraction in [0, 1].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_plf: Option<f64>,
+}
+
+/// `POST /v1/trips` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct TripAck {
+    pub bus_id: String,
+    pub trip_id: String,
+    /// True when stored by this request (201); false when the same report was stored before (200).
+    pub created: bool,
+}
+
+/// A stored trip report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct StoredTrip {
+    /// The report as sent.
+    pub report: TripReport,
+    /// When the service stored it, RFC 3339 (UTC).
+    pub received_at: String,
+}
+
+/// `GET /v1/trips` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct TripList {
+    /// Newest first.
+    pub trips: Vec<StoredTrip>,
+}
+
+/// One entry of the plan log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct PlanLogRecord {
+    pub plan_id: String,
+    pub bus_id: String,
+    /// When the plan was issued, RFC 3339 (UTC).
+    pub issued_at: String,
+    pub route_id: String,
+    pub route_version: u64,
+    pub vehicle_type: String,
+    pub vehicle_type_version: u64,
+    pub model_version: u64,
+    /// The state the bus sent.
+    pub position_s: f64,
+    pub soc_bat: f64,
+    pub soc_sc: f64,
+    pub soh: f64,
+    /// PLF predicted, and the PLF planned for.
+    pub predicted_plf: f64,
+    pub plf_used: f64,
+    pub plf_source: PlfSource,
+    /// The rule sent; absent when none was available.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rule: Option<Rule>,
+    pub rule_source: RuleSource,
+    /// Expected cost of the plan, USD.
+    pub expected_cost_usd: f64,
+    /// Service time of the request, ms.
+    pub latency_ms: f64,
+}
+
+/// `GET /v1/plans` answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+pub struct PlanLogList {
+    /// Newest first.
+    pub plans: Vec<PlanLogRecord>,
 }
 
 #[cfg(test)]

@@ -61,6 +61,22 @@ fn last_workday(data: &plf::Dataset) -> Result<NaiveDate> {
         .context("the boardings data has no workday")
 }
 
+/// A random bearer token for the demo's fleet (128 bits from the standard library's
+/// per-process random hash keys: no extra dependency for a throwaway secret).
+fn demo_token() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let part = || {
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u128(
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos()),
+        );
+        h.finish()
+    };
+    format!("demo-{:016x}{:016x}", part(), part())
+}
+
 pub fn run(args: DemoArgs) -> Result<()> {
     if !(args.time_scale.is_finite() && (0.1..=10_000.0).contains(&args.time_scale)) {
         bail!(
@@ -146,18 +162,29 @@ pub fn run(args: DemoArgs) -> Result<()> {
     } else {
         ems_cloud::routes::DEFAULT_ROUTE_ID.to_string()
     };
+    let store_dir = tempfile::Builder::new()
+        .prefix("ems-demo-store-")
+        .tempdir()
+        .context("creating a temporary store directory")?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     let fleet = rt.block_on(async {
+        // The demo's own store and fleet token, both gone when it ends: the cloud runs as
+        // it would in production (authenticated), and nothing is left in the working dir.
+        let token = demo_token();
+        let mut tokens = ems_cloud::Tokens::default();
+        tokens.add(ems_cloud::Role::Fleet, &token);
         let config = ems_cloud::Config {
             bind: "127.0.0.1:0".parse()?,
             data_dir: args.data_dir.clone(),
             line: args.line,
             routes_dir: cycle_path.as_ref().map(|_| routes_dir.path().to_path_buf()),
+            database_url: format!("sqlite://{}", store_dir.path().join("ems.db").display()),
+            tokens,
             ..ems_cloud::Config::default()
         };
-        let state = ems_cloud::AppState::new(config)?;
+        let state = ems_cloud::AppState::new(config).await?;
         say("cloud: training its PLF model");
         state.train_predictor().await?;
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -193,6 +220,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 ..Default::default()
             },
             progress: !args.json,
+            token: Some(token),
             ..Default::default()
         };
         let report = ems_bus::fleet::run_fleet(fc).await;

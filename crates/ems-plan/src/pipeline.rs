@@ -81,6 +81,8 @@ pub struct PlanInput<'a> {
 pub struct Planned {
     /// Trip step of the plan's first element (a receding table's step 0 is this step).
     pub start_step: usize,
+    /// Version of the route planned on ([`Route::version`]).
+    pub route_version: u64,
     /// The optimal trajectory from the bus's state.
     pub plan: Plan,
     /// The onboard rule; `None` only when the fit was singular and no previous rule exists.
@@ -114,6 +116,8 @@ pub struct PlanMeta {
     pub plf_source: PlfSource,
     /// True when the table was solved earlier (for any bus).
     pub table_reused: bool,
+    /// Version of the PLF model that predicted `predicted_plf`.
+    pub model_version: u64,
 }
 
 /// The pipeline for one bus model and one configuration.
@@ -291,6 +295,7 @@ impl Planner {
         };
         Planned {
             start_step: input.start_step,
+            route_version: input.route.version,
             plan,
             rule,
             rule_source,
@@ -326,12 +331,14 @@ impl Planned {
         PlanResponse {
             plan_id: meta.plan_id,
             issued_at: meta.issued_at,
+            route_version: self.route_version,
             valid_for_s: planner.config.valid_for_s,
             dt_s,
             start_position_s: self.start_step as f64 * dt_s,
             predicted_plf: meta.predicted_plf,
             plf_model: meta.plf_model,
             plf_source: meta.plf_source,
+            model_version: meta.model_version,
             p_demand_ref_w: self.plan.p_demand_w(),
             p_bat_ref_w: self.plan.p_bat_w(),
             p_sc_ref_w: self.plan.p_sc_w(),

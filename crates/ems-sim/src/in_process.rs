@@ -90,6 +90,8 @@ impl<'a> InProcessCloud<'a> {
                 plf_model: "in-process".into(),
                 plf_source,
                 table_reused: self.shared.is_some(),
+                // The in-process cloud has one fixed prediction, no model registry.
+                model_version: 0,
             },
         ))
     }

@@ -64,9 +64,9 @@ fn plan(i: u32, bus: &str, at_ms: i64) -> PlanLogEntry {
         predicted_plf: 0.42,
         plf_used: 0.42,
         plf_source: "predicted".into(),
-        rule_slope: (i % 2 == 0).then_some(0.9),
-        rule_intercept_w: (i % 2 == 0).then_some(-20_000.0),
-        rule_source: if i % 2 == 0 { "fitted" } else { "unavailable" }.into(),
+        rule_slope: i.is_multiple_of(2).then_some(0.9),
+        rule_intercept_w: i.is_multiple_of(2).then_some(-20_000.0),
+        rule_source: if i.is_multiple_of(2) { "fitted" } else { "unavailable" }.into(),
         expected_cost_usd: 1.25,
         latency_ms: 1.5,
     }
@@ -149,7 +149,7 @@ both_backends! {
         assert!(matches!(e, StoreError::LimitExceeded { what: "routes", used: 2, limit: 2 }), "{e}");
         // Replacing a stored route is not a new one.
         store.put_route("b", &profile(&[1.0, 5.0]), RouteSource::Api, 2).await.unwrap();
-        let big = profile(&vec![12.345_678_9; 20]);
+        let big = profile(&[12.345_678_9; 20]);
         let e = store.put_route("b", &big, RouteSource::Api, 3).await.unwrap_err();
         assert!(matches!(e, StoreError::LimitExceeded { limit: 200, .. }), "{e}");
         assert_eq!(store.route_versions("b").await.unwrap().len(), 2, "a refused write stores nothing");

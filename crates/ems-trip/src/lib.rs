@@ -119,6 +119,8 @@ impl TripSpec {
             soh: self.soh,
             observed_plf: self.observed_plf,
             soc_sc_target: Some(self.soc_sc_target),
+            // The cloud's default, the paper's bus (the virtual plant is that bus).
+            vehicle_type: None,
         }
     }
 

@@ -10,10 +10,11 @@ use hess_model::DriveCycle;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::SplitMix64;
 
-use crate::client::CloudClient;
+use crate::client::{CloudClient, Token};
 use crate::config::{parse_trip_start, BusConfig, MAX_TIME_SCALE};
 use crate::fleet::{run_fleet, FleetConfig};
 use crate::plant::PlantState;
+use crate::reporter::TripReporter;
 use crate::stats::Stats;
 use crate::traffic::TrafficParams;
 use crate::trip::run_trip;
@@ -129,6 +130,20 @@ pub struct RunArgs {
     /// Deadline of one plan request, wall milliseconds.
     #[arg(long, value_name = "MS", default_value_t = 2_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub request_timeout_ms: u64,
+    /// Bearer token for the cloud (a fleet token); prefer the environment (a flag shows in `ps`).
+    #[arg(long, value_name = "TOKEN", env = "EMS_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// File whose first line is the bearer token (e.g. a mounted secret); instead of --token.
+    #[arg(
+        long,
+        value_name = "PATH",
+        env = "EMS_TOKEN_FILE",
+        conflicts_with = "token"
+    )]
+    pub token_file: Option<PathBuf>,
+    /// Do not send the trip report to the cloud when the trip ends.
+    #[arg(long)]
+    pub no_trip_report: bool,
 }
 
 /// `ems-bus fleet`.
@@ -164,6 +179,20 @@ pub struct FleetArgs {
     /// Answer `GET /healthz` on this address while the fleet runs (for container health checks).
     #[arg(long, value_name = "ADDR:PORT", env = "EMS_HEALTH_BIND")]
     pub health_bind: Option<std::net::SocketAddr>,
+    /// Bearer token for the cloud (a fleet token); prefer the environment (a flag shows in `ps`).
+    #[arg(long, value_name = "TOKEN", env = "EMS_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// File whose first line is the bearer token (e.g. a mounted secret); instead of --token.
+    #[arg(
+        long,
+        value_name = "PATH",
+        env = "EMS_TOKEN_FILE",
+        conflicts_with = "token"
+    )]
+    pub token_file: Option<PathBuf>,
+    /// Do not send trip reports to the cloud.
+    #[arg(long)]
+    pub no_trip_reports: bool,
 }
 
 impl RunArgs {
@@ -215,6 +244,8 @@ impl FleetArgs {
             time_scale: self.time_scale,
             duration_s: self.duration,
             seed: self.seed,
+            token: read_token(self.token.as_deref(), self.token_file.as_deref())?,
+            report_trips: !self.no_trip_reports,
             ..FleetConfig::default()
         };
         cfg.bus.request_timeout_ms = self.request_timeout_ms;
@@ -226,13 +257,36 @@ impl FleetArgs {
     }
 }
 
+/// The bearer token of `--token` or the first line of `--token-file`.
+fn read_token(
+    token: Option<&str>,
+    file: Option<&std::path::Path>,
+) -> anyhow::Result<Option<Token>> {
+    if let Some(path) = file {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?;
+        let token = Token::new(text.lines().next().unwrap_or_default());
+        anyhow::ensure!(
+            token.is_some(),
+            "--token-file {}: no token on its first line",
+            path.display()
+        );
+        return Ok(token);
+    }
+    Ok(token.and_then(Token::new))
+}
+
 /// Runs a parsed command line; reports go to stdout, logs to stderr.
 pub async fn execute(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Run(args) => {
             let cfg = args.bus_config()?;
             let client =
-                CloudClient::new(&args.server, Duration::from_millis(cfg.request_timeout_ms))?;
+                CloudClient::new(&args.server, Duration::from_millis(cfg.request_timeout_ms))?
+                    .with_token(read_token(
+                        args.token.as_deref(),
+                        args.token_file.as_deref(),
+                    )?);
             let route = match &args.route_csv {
                 Some(path) => {
                     DriveCycle::load_csv(path).map_err(|e| anyhow::anyhow!("--route-csv: {e}"))?
@@ -251,6 +305,16 @@ pub async fn execute(cli: Cli) -> anyhow::Result<()> {
                 Default::default(),
             );
             let report = interruptible(report).await?;
+            if !args.no_trip_report {
+                // The trip is over: the report goes out now, with retries, for at most 30 s.
+                let reporter =
+                    TripReporter::start(client.clone(), TripReporter::default_policy(), cfg.seed);
+                reporter.submit(report.to_wire(&cfg.trip_start.to_rfc3339()));
+                let tally = reporter.finish(Duration::from_secs(30)).await;
+                if tally.sent == 0 {
+                    tracing::warn!("the trip report was not delivered to the cloud");
+                }
+            }
             if args.json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {

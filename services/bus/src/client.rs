@@ -7,7 +7,7 @@
 
 use std::time::Duration;
 
-use ems_api::{ErrorBody, PlanRequest, PlanResponse, RouteDetail, RouteList};
+use ems_api::{ErrorBody, PlanRequest, PlanResponse, RouteDetail, RouteList, TripAck, TripReport};
 use hess_model::DriveCycle;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::SplitMix64;
@@ -116,12 +116,32 @@ impl RetryPolicy {
     }
 }
 
+/// A bearer token for the cloud. `Debug` never shows it, and it is never logged.
+#[derive(Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Token(String);
+
+impl Token {
+    /// A token from its text (surrounding whitespace dropped); `None` when empty.
+    pub fn new(text: &str) -> Option<Self> {
+        let t = text.trim();
+        (!t.is_empty()).then(|| Self(t.to_owned()))
+    }
+}
+
+impl std::fmt::Debug for Token {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Token(***)")
+    }
+}
+
 /// A client of one cloud service.
 #[derive(Debug, Clone)]
 pub struct CloudClient {
     http: reqwest::Client,
     base: String,
     timeout: Duration,
+    token: Option<Token>,
 }
 
 impl CloudClient {
@@ -145,7 +165,9 @@ impl CloudClient {
         let _ = rustls::crypto::ring::default_provider().install_default();
         let http = reqwest::Client::builder()
             .connect_timeout(timeout)
-            .pool_idle_timeout(Duration::from_secs(30))
+            // Below the cloud's idle keep-alive timeout (30 s by default), so the client
+            // drops an idle connection before the server closes it under a new request.
+            .pool_idle_timeout(Duration::from_secs(20))
             .tcp_nodelay(true)
             .build()
             .map_err(|e| anyhow::anyhow!("building the HTTP client: {e}"))?;
@@ -153,7 +175,21 @@ impl CloudClient {
             http,
             base: server.trim_end_matches('/').to_owned(),
             timeout,
+            token: None,
         })
+    }
+
+    /// The same client sending `token` as `Authorization: Bearer` with every request.
+    pub fn with_token(mut self, token: Option<Token>) -> Self {
+        self.token = token;
+        self
+    }
+
+    fn authorized(&self, req: reqwest::RequestBuilder) -> reqwest::RequestBuilder {
+        match &self.token {
+            Some(t) => req.bearer_auth(&t.0),
+            None => req,
+        }
     }
 
     /// The request deadline.
@@ -213,10 +249,22 @@ impl CloudClient {
     /// `POST /v1/plan`.
     pub async fn plan(&self, req: &PlanRequest) -> Result<PlanResponse, RequestError> {
         let resp = self
-            .http
-            .post(format!("{}/v1/plan", self.base))
+            .authorized(self.http.post(format!("{}/v1/plan", self.base)))
             .timeout(self.timeout)
             .json(req)
+            .send()
+            .await
+            .map_err(|e| self.transport(e))?;
+        self.answer(resp).await
+    }
+
+    /// `POST /v1/trips`: one trip's report (idempotent per bus and trip id, so a retry after
+    /// a lost answer is harmless).
+    pub async fn post_trip(&self, report: &TripReport) -> Result<TripAck, RequestError> {
+        let resp = self
+            .authorized(self.http.post(format!("{}/v1/trips", self.base)))
+            .timeout(self.timeout)
+            .json(report)
             .send()
             .await
             .map_err(|e| self.transport(e))?;
@@ -226,8 +274,7 @@ impl CloudClient {
     /// `GET /v1/routes`.
     pub async fn routes(&self) -> Result<RouteList, RequestError> {
         let resp = self
-            .http
-            .get(format!("{}/v1/routes", self.base))
+            .authorized(self.http.get(format!("{}/v1/routes", self.base)))
             .timeout(self.timeout)
             .send()
             .await
@@ -238,8 +285,7 @@ impl CloudClient {
     /// `GET /v1/routes/{id}`: the route's speed profile as a cycle.
     pub async fn route(&self, id: &str) -> Result<DriveCycle, RequestError> {
         let resp = self
-            .http
-            .get(format!("{}/v1/routes/{id}", self.base))
+            .authorized(self.http.get(format!("{}/v1/routes/{id}", self.base)))
             .timeout(self.timeout)
             .send()
             .await

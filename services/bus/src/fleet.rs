@@ -19,10 +19,11 @@ use rand::{Rng, SeedableRng};
 use rand_xoshiro::SplitMix64;
 use serde::{Deserialize, Serialize};
 
-use crate::client::CloudClient;
+use crate::client::{CloudClient, Token};
 use crate::config::BusConfig;
 use crate::plant::PlantState;
 use crate::report::BusReport;
+use crate::reporter::{ReportTally, TripReporter};
 use crate::stats::{ErrorCounts, LatencyMs, Stats};
 use crate::trip::run_trip;
 use crate::BusProbe;
@@ -97,6 +98,13 @@ pub struct FleetConfig {
     pub bus: BusConfig,
     /// Show a progress bar on stderr when it is a terminal.
     pub progress: bool,
+    /// Bearer token for the cloud (a `fleet` token).
+    #[serde(default, skip_serializing)]
+    pub token: Option<Token>,
+    /// Send each trip's report to the cloud (`POST /v1/trips`) when it ends.
+    pub report_trips: bool,
+    /// At the end of the run, how long to wait for trip reports still being sent, s.
+    pub report_wait_s: f64,
 }
 
 impl Default for FleetConfig {
@@ -112,6 +120,9 @@ impl Default for FleetConfig {
             variation: FleetVariation::default(),
             bus: BusConfig::default(),
             progress: true,
+            token: None,
+            report_trips: true,
+            report_wait_s: 30.0,
         }
     }
 }
@@ -131,6 +142,11 @@ impl FleetConfig {
             self.duration_s.is_finite() && (1.0..=1e7).contains(&self.duration_s),
             "--duration {} must be in [1, 1e7] s",
             self.duration_s
+        );
+        anyhow::ensure!(
+            self.report_wait_s.is_finite() && (0.0..=3600.0).contains(&self.report_wait_s),
+            "report_wait_s {} must be in [0, 3600] s",
+            self.report_wait_s
         );
         anyhow::ensure!(
             self.stagger_s.is_finite() && self.stagger_s >= 0.0,
@@ -215,6 +231,8 @@ pub struct FleetReport {
     pub cost_usd_mean: f64,
     pub soc_sc_min: f64,
     pub soc_sc_max: f64,
+    /// Trip reports sent to the cloud, failed, or unsent when the run ended.
+    pub trip_reports: ReportTally,
     /// Wall time of the run, s (not part of the JSON report).
     #[serde(skip)]
     pub wall_s: f64,
@@ -248,6 +266,12 @@ impl std::fmt::Display for FleetReport {
             e.timeout, e.connect, e.http_4xx, e.http_5xx, e.rejected_503
         )?;
         writeln!(f, "  fallback  {:.0} s in total", self.fallback_s_total)?;
+        let t = &self.trip_reports;
+        writeln!(
+            f,
+            "  reports   {} trip reports sent, {} failed, {} unsent",
+            t.sent, t.failed, t.unsent
+        )?;
         writeln!(
             f,
             "  cost      {:.4} USD settled per bus on average",
@@ -312,7 +336,8 @@ fn bus_config(
     })
 }
 
-/// Drives one bus for `duration_s` simulated seconds, trip after trip.
+/// Drives one bus for `duration_s` simulated seconds, trip after trip, handing each trip's
+/// report to `reporter` (which sends it in the background) as the trip ends.
 async fn drive(
     mut bus: BusConfig,
     route: Arc<DriveCycle>,
@@ -320,6 +345,7 @@ async fn drive(
     client: CloudClient,
     stats: Arc<Stats>,
     probe: Arc<BusProbe>,
+    reporter: Option<Arc<TripReporter>>,
 ) -> anyhow::Result<Vec<BusReport>> {
     let mut trips = Vec::new();
     let mut left = duration_s;
@@ -328,6 +354,9 @@ async fn drive(
     while left >= 1.0 {
         bus.max_duration_s = Some(left);
         let report = run_trip(&bus, &route, &client, stats.clone(), probe.clone()).await?;
+        if let Some(r) = &reporter {
+            r.submit(report.to_wire(&bus.trip_start.to_rfc3339()));
+        }
         left -= report.to_s - report.from_s;
         // The next trip: from the terminus, with the state this one ended in,
         // starting when this one ended (the cloud predicts its load by hour).
@@ -356,7 +385,15 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
     let client = CloudClient::new(
         &cfg.server,
         Duration::from_millis(cfg.bus.request_timeout_ms),
-    )?;
+    )?
+    .with_token(cfg.token.clone());
+    let reporter = cfg.report_trips.then(|| {
+        Arc::new(TripReporter::start(
+            client.clone(),
+            TripReporter::default_policy(),
+            cfg.seed,
+        ))
+    });
     let route_ids = if cfg.routes.is_empty() {
         let list = client
             .routes()
@@ -401,12 +438,17 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
         let bus = bus_config(&cfg, i, route_id, route.steps())?;
         let delay =
             Duration::from_secs_f64(cfg.stagger_s * i as f64 / cfg.buses as f64 / cfg.time_scale);
-        let (route, client, stats, probe) =
-            (route.clone(), client.clone(), stats.clone(), probe.clone());
+        let (route, client, stats, probe, reporter) = (
+            route.clone(),
+            client.clone(),
+            stats.clone(),
+            probe.clone(),
+            reporter.clone(),
+        );
         let duration_s = cfg.duration_s;
         tasks.spawn(async move {
             tokio::time::sleep(delay).await;
-            drive(bus, route, duration_s, client, stats, probe).await
+            drive(bus, route, duration_s, client, stats, probe, reporter).await
         });
     }
     let ticker = {
@@ -431,6 +473,12 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
     ticker.abort();
     bar.finish_and_clear();
     let wall_s = t0.elapsed().as_secs_f64();
+    // Every bus task has ended, so the reporter is the last holder.
+    let trip_reports = match reporter.map(Arc::try_unwrap) {
+        Some(Ok(r)) => r.finish(Duration::from_secs_f64(cfg.report_wait_s)).await,
+        Some(Err(_)) => anyhow::bail!("the trip reporter is still shared after the run"),
+        None => ReportTally::default(),
+    };
     let plans = stats.counters.plans();
     let fold = |init: f64, f: fn(f64, f64) -> f64, g: fn(&BusReport) -> f64| {
         trips.iter().map(g).fold(init, f)
@@ -450,6 +498,7 @@ pub async fn run_fleet(cfg: FleetConfig) -> anyhow::Result<FleetReport> {
         cost_usd_mean: per_bus_cost.iter().sum::<f64>() / per_bus_cost.len().max(1) as f64,
         soc_sc_min: fold(f64::INFINITY, f64::min, |t| t.cost.soc_sc_min),
         soc_sc_max: fold(f64::NEG_INFINITY, f64::max, |t| t.cost.soc_sc_max),
+        trip_reports,
         wall_s,
         trips,
     })
@@ -492,6 +541,7 @@ mod tests {
             cost_usd_mean: 0.0,
             soc_sc_min: 0.8,
             soc_sc_max: 0.8,
+            trip_reports: ReportTally::default(),
             wall_s: 1.0,
             trips: vec![],
         };
@@ -510,7 +560,8 @@ mod tests {
                 "plans",
                 "plans_per_s",
                 "soc_sc_max",
-                "soc_sc_min"
+                "soc_sc_min",
+                "trip_reports"
             ]
         );
         let mut e: Vec<_> = v["errors"].as_object().unwrap().keys().cloned().collect();

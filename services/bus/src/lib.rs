@@ -9,7 +9,8 @@
 //! waits on the network; without a valid plan it runs the pure rule with the last rule
 //! received. [`fleet`] runs many such buses in one process and reports plan latency
 //! percentiles ([`stats`]) and errors. [`config`] holds a trip's settings, [`report`] what
-//! it did.
+//! it did; [`reporter`] sends that report to the cloud in the background when the trip
+//! ends (the trip never waits for it).
 //!
 //! This crate is deliberately light: wire types, the onboard controller, the
 //! physics and an HTTP client — never the DP solver or the PLF learners
@@ -26,11 +27,12 @@ pub mod health;
 pub mod plant;
 pub mod poller;
 pub mod report;
+pub mod reporter;
 pub mod stats;
 pub mod traffic;
 pub mod trip;
 
-pub use client::{CloudClient, ErrorKind, RequestError, RetryPolicy};
+pub use client::{CloudClient, ErrorKind, RequestError, RetryPolicy, Token};
 pub use config::{parse_trip_start, BusConfig, MAX_TIME_SCALE};
 pub use ems_api::valid_route_id;
 /// Where a running bus is (the shared trip loop's probe).
@@ -38,6 +40,7 @@ pub use ems_trip::TripProbe as BusProbe;
 pub use fleet::{run_fleet, FleetConfig, FleetReport, FleetVariation};
 pub use plant::{settle, Plant, PlantState, TripCost};
 pub use report::BusReport;
+pub use reporter::{ReportTally, TripReporter};
 pub use stats::{ErrorCounts, LatencyMs, Stats};
 pub use traffic::{actual_cycle, TrafficParams};
 pub use trip::{run_bus, run_trip, run_trip_recording};

@@ -31,6 +31,28 @@ pub struct BusReport {
     pub errors: ErrorCounts,
 }
 
+impl BusReport {
+    /// The cloud's trip report (`POST /v1/trips`) of this trip, started at `trip_start`
+    /// (RFC 3339). The trip id is the start time and position: the same trip always gets the
+    /// same id, so a re-sent report is recognised.
+    pub fn to_wire(&self, trip_start: &str) -> ems_api::TripReport {
+        ems_api::TripReport {
+            bus_id: self.bus_id.clone(),
+            trip_id: format!("{trip_start}+{:.0}", self.from_s),
+            route_id: self.route_id.clone(),
+            trip_start: trip_start.to_owned(),
+            from_s: self.from_s,
+            to_s: self.to_s,
+            cost: self.cost.cost,
+            settled_usd: self.cost.settled_usd,
+            fallback_s: self.log.fallback_s,
+            rejected_plans: self.log.rejected_plans.0.clone(),
+            plans_installed: self.log.plans_installed,
+            observed_plf: Some(self.actual_plf),
+        }
+    }
+}
+
 impl std::fmt::Display for BusReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let c = &self.cost;

@@ -5,21 +5,27 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
-use axum::extract::{Path, State};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use chrono::{DateTime, FixedOffset};
 use ems_api::{
-    ErrorBody, Health, PlanRequest, PlanResponse, PlfPrediction, PlfSource, PredictRequest,
-    PredictResponse, RouteDetail, RouteList, RouteSummary, RouteUpload,
+    ErrorBody, Health, ModelList, ModelSummary, PlanLogList, PlanLogRecord, PlanRequest,
+    PlanResponse, PlfPrediction, PlfSource, PredictRequest, PredictResponse, RouteDetail,
+    RouteList, RouteSummary, RouteUpload, RouteVersion, RouteVersions, RuleSource, StoredTrip,
+    TripAck, TripList, TripReport, VehicleTypeDetail, VehicleTypeList, VehicleTypeSummary,
 };
-use hess_model::{CycleError, DriveCycle};
+use ems_store::{PlanLogEntry, RouteSource, TripInsert, TripRecord};
+use hess_model::{CycleError, DriveCycle, HessParams};
+use serde::Deserialize;
 
-use crate::error::{parse_json, ApiError, ApiJson};
+use crate::error::{echo, parse_json, ApiError, ApiJson};
 use crate::planner::PlanJob;
 use crate::routes::valid_route_id;
 use crate::server::AppState;
+use crate::vehicles::{VehicleError, VehicleType};
 use ems_plan::BusState;
 
 /// Highest accepted route speed, m/s (180 km/h: far above any bus, far below overflow).
@@ -43,8 +49,65 @@ fn finite_in(field: &str, x: f64, lo: f64, hi: f64) -> AppResult<f64> {
 
 fn parse_time(field: &str, text: &str) -> AppResult<DateTime<FixedOffset>> {
     DateTime::parse_from_rfc3339(text).map_err(|e| {
-        ApiError::invalid(field, format!("{field} `{text}` is not an RFC 3339 time with offset ({e}); e.g. 2014-11-03T08:00:00+08:00"))
+        ApiError::invalid(
+            field,
+            format!(
+                "{field} `{}` is not an RFC 3339 time with offset ({e}); e.g. 2014-11-03T08:00:00+08:00",
+                echo(text)
+            ),
+        )
     })
+}
+
+/// A stored time (ms since the epoch) on the wire: RFC 3339, UTC, milliseconds.
+fn rfc3339_ms(ms: i64) -> String {
+    chrono::DateTime::<chrono::Utc>::from_timestamp_millis(ms)
+        .unwrap_or_default()
+        .to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}
+
+/// Most entries one list request returns.
+pub const MAX_LIST_LIMIT: u32 = 1000;
+
+/// `?bus_id=&since=&limit=` of the list endpoints.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ListQuery {
+    /// Only this bus.
+    pub bus_id: Option<String>,
+    /// Only entries at or after this time, RFC 3339 with offset.
+    pub since: Option<String>,
+    /// Most entries (1..=1000, default 100), newest first.
+    pub limit: Option<u32>,
+}
+
+impl ListQuery {
+    fn resolve(
+        q: Result<Query<ListQuery>, QueryRejection>,
+    ) -> AppResult<(Option<String>, Option<i64>, u32)> {
+        let Query(q) = q.map_err(|r| {
+            ApiError::bad_body(
+                StatusCode::BAD_REQUEST,
+                "bad_query",
+                echo(&r.body_text()),
+                None,
+            )
+        })?;
+        let since = q
+            .since
+            .as_deref()
+            .map(|t| parse_time("since", t).map(|t| t.timestamp_millis()))
+            .transpose()?;
+        let limit = q.limit.unwrap_or(100);
+        if !(1..=MAX_LIST_LIMIT).contains(&limit) {
+            return Err(ApiError::out_of_range(
+                "limit",
+                format!("limit = {limit}: must be in 1..={MAX_LIST_LIMIT}"),
+            ));
+        }
+        Ok((q.bus_id, since, limit))
+    }
 }
 
 fn check_bus_id(id: &str) -> AppResult<()> {
@@ -59,6 +122,14 @@ fn check_bus_id(id: &str) -> AppResult<()> {
 }
 
 impl AppState {
+    /// The vehicle type a request names (the paper's bus when none).
+    fn vehicle_type(&self, name: Option<&str>) -> AppResult<Arc<VehicleType>> {
+        let name = name.unwrap_or(ems_api::DEFAULT_VEHICLE_TYPE);
+        self.vehicles
+            .get(name)
+            .ok_or_else(|| ApiError::unknown_vehicle_type(Some("vehicle_type"), name))
+    }
+
     /// Checks every field of a plan request and resolves the route and the PLF.
     fn plan_job(&self, req: &PlanRequest) -> AppResult<PlanJob> {
         check_bus_id(&req.bus_id)?;
@@ -75,6 +146,7 @@ impl AppState {
             .map(|p| finite_in("observed_plf", p, 0.0, 1.0))
             .transpose()?;
         let trip_start = parse_time("trip_start", &req.trip_start)?;
+        let vehicle = self.vehicle_type(req.vehicle_type.as_deref())?;
         let route = self
             .routes
             .get(&req.route_id)
@@ -95,7 +167,7 @@ impl AppState {
             .map_err(|e| {
                 ApiError::invalid(
                     "trip_start",
-                    format!("cannot predict the PLF at {}: {e}", req.trip_start),
+                    format!("cannot predict the PLF at {}: {e}", echo(&req.trip_start)),
                 )
             })?;
         let (plf, plf_source) = match observed {
@@ -105,6 +177,7 @@ impl AppState {
         Ok(PlanJob {
             bus_id: req.bus_id.clone(),
             route,
+            vehicle,
             start_step: req.position_s.floor() as usize,
             state: BusState {
                 soc_bat,
@@ -121,12 +194,14 @@ impl AppState {
     }
 }
 
-/// Plan the next horizon for one bus.
-#[utoipa::path(post, path = "/v1/plan", request_body = PlanRequest,
+/// Plan the next horizon for one bus. Role: fleet or admin.
+#[utoipa::path(post, path = "/v1/plan", request_body = PlanRequest, security(("bearer" = [])),
     responses(
         (status = 200, description = "Reference profiles and rule", body = PlanResponse),
         (status = 400, description = "Malformed JSON", body = ErrorBody),
-        (status = 404, description = "Unknown route", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not plan", body = ErrorBody),
+        (status = 404, description = "Unknown route or vehicle type", body = ErrorBody),
         (status = 413, description = "Body too large", body = ErrorBody),
         (status = 422, description = "A field is out of range or invalid", body = ErrorBody),
         (status = 503, description = "Solve queue full or model not ready; see Retry-After", body = ErrorBody),
@@ -139,17 +214,56 @@ pub async fn plan(
     let t0 = Instant::now();
     let ms = s.config.request_timeout_ms;
     let job = s.plan_job(&req)?;
-    let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(job))
+    let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(job.clone()))
         .await
         .map_err(|_| ApiError::deadline(ms))??;
-    s.metrics.plan_latency_s.observe(t0.elapsed().as_secs_f64());
+    let latency_s = t0.elapsed().as_secs_f64();
+    s.metrics.plan_latency_s.observe(latency_s);
+    s.plan_log.record(plan_log_entry(&job, &resp, latency_s));
     Ok(Json(resp))
 }
 
-/// Predict the PLF of a route at some times.
-#[utoipa::path(post, path = "/v1/predict", request_body = PredictRequest,
+fn snake<T: serde::Serialize>(value: &T) -> String {
+    serde_json::to_value(value)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
+}
+
+/// The plan log's record of an answered plan.
+fn plan_log_entry(job: &PlanJob, resp: &PlanResponse, latency_s: f64) -> PlanLogEntry {
+    let issued_at_ms = DateTime::parse_from_rfc3339(&resp.issued_at)
+        .map_or_else(|_| ems_store::now_ms(), |t| t.timestamp_millis());
+    PlanLogEntry {
+        plan_id: resp.plan_id.clone(),
+        bus_id: job.bus_id.clone(),
+        issued_at_ms,
+        route_id: job.route.id.clone(),
+        route_version: resp.route_version,
+        vehicle_type: job.vehicle.name.clone(),
+        vehicle_type_version: job.vehicle.version,
+        model_version: resp.model_version,
+        position_s: resp.start_position_s,
+        soc_bat: job.state.soc_bat,
+        soc_sc: job.state.soc_sc,
+        soh: job.state.soh,
+        predicted_plf: resp.predicted_plf,
+        plf_used: job.plf,
+        plf_source: snake(&resp.plf_source),
+        rule_slope: resp.rule.map(|r| r.rule.slope),
+        rule_intercept_w: resp.rule.map(|r| r.rule.intercept_w),
+        rule_source: snake(&resp.rule_source),
+        expected_cost_usd: resp.cost.total_usd,
+        latency_ms: latency_s * 1e3,
+    }
+}
+
+/// Predict the PLF of a route at some times. Role: fleet or admin.
+#[utoipa::path(post, path = "/v1/predict", request_body = PredictRequest, security(("bearer" = [])),
     responses(
         (status = 200, description = "One PLF per time", body = PredictResponse),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not predict", body = ErrorBody),
         (status = 404, description = "Unknown route", body = ErrorBody),
         (status = 422, description = "A time is invalid", body = ErrorBody),
         (status = 503, description = "Model not ready", body = ErrorBody),
@@ -183,7 +297,7 @@ pub async fn predict(
         let plf = predictor.predict(&route.id, t.naive_local()).map_err(|e| {
             ApiError::invalid(
                 &format!("times[{i}]"),
-                format!("cannot predict at {text}: {e}"),
+                format!("cannot predict at {}: {e}", echo(text)),
             )
         })?;
         predictions.push(PlfPrediction {
@@ -198,18 +312,24 @@ pub async fn predict(
     }))
 }
 
-/// List the known routes.
-#[utoipa::path(get, path = "/v1/routes", responses((status = 200, description = "Every route", body = RouteList)))]
+/// List the known routes (newest version of each). Role: fleet, viewer or admin.
+#[utoipa::path(get, path = "/v1/routes", security(("bearer" = [])), responses(
+    (status = 200, description = "Every route", body = RouteList),
+    (status = 401, description = "No valid bearer token", body = ErrorBody),
+    (status = 403, description = "The token's role may not read routes", body = ErrorBody)))]
 pub async fn list_routes(State(s): State<Arc<AppState>>) -> Json<RouteList> {
     Json(RouteList {
         routes: s.routes.list().iter().map(|r| r.summary()).collect(),
     })
 }
 
-/// One route with its speed profile.
+/// One route (its newest version) with its speed profile. Role: fleet, viewer or admin.
 #[utoipa::path(get, path = "/v1/routes/{id}", params(("id" = String, Path, description = "Route id")),
+    security(("bearer" = [])),
     responses(
         (status = 200, description = "The route", body = RouteDetail),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not read routes", body = ErrorBody),
         (status = 404, description = "Unknown route", body = ErrorBody),
     ))]
 pub async fn get_route(
@@ -235,27 +355,64 @@ fn cycle_error(e: CycleError) -> ApiError {
         }
         CycleError::TooFewRows { .. } => "speed_mps",
     };
-    ApiError::invalid(field, e.to_string())
+    // A bad CSV line's reason may quote the line.
+    ApiError::invalid(field, crate::error::clip_quoted(&e.to_string()))
 }
 
-/// Create or replace a route from JSON `{"speed_mps": [...], "grade_rad": [...]}`
-/// or CSV text (`Content-Type: text/csv`, columns `time_s,speed_mps[,grade_rad]`).
-/// Cached value tables of the route are dropped.
-#[utoipa::path(put, path = "/v1/routes/{id}", params(("id" = String, Path, description = "Route id: 1-64 of [A-Za-z0-9._-]")),
-    request_body(content = RouteUpload, description = "JSON speed profile, or CSV text with Content-Type text/csv"),
+/// Every stored version of a route. Role: fleet, viewer or admin.
+#[utoipa::path(get, path = "/v1/routes/{id}/versions", params(("id" = String, Path, description = "Route id")),
+    security(("bearer" = [])),
     responses(
-        (status = 200, description = "The stored route", body = RouteSummary),
-        (status = 400, description = "Malformed body", body = ErrorBody),
-        (status = 413, description = "Body too large", body = ErrorBody),
-        (status = 422, description = "Invalid profile", body = ErrorBody),
+        (status = 200, description = "The route's versions, oldest first", body = RouteVersions),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not read routes", body = ErrorBody),
+        (status = 404, description = "Unknown route", body = ErrorBody),
     ))]
-pub async fn put_route(
+pub async fn route_versions(
     State(s): State<Arc<AppState>>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
-) -> AppResult<Json<RouteSummary>> {
-    let body = body.map_err(|r| {
+) -> AppResult<Json<RouteVersions>> {
+    let versions = s
+        .routes
+        .versions(&id)
+        .await
+        .map_err(|e| ApiError::from_store(e, Some("id")))?;
+    if versions.is_empty() {
+        return Err(ApiError::unknown_route(Some("id"), &id));
+    }
+    Ok(Json(RouteVersions {
+        id,
+        versions: versions
+            .into_iter()
+            .map(|v| RouteVersion {
+                version: v.version,
+                source: snake(&v.source),
+                samples: v.samples,
+                created_at: rfc3339_ms(v.created_at_ms),
+            })
+            .collect(),
+    }))
+}
+
+/// The request's media type (`type/subtype`, parameters dropped), if it has one.
+fn media_type(headers: &HeaderMap) -> Option<mime::Mime> {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<mime::Mime>().ok())
+}
+
+fn unsupported_media(expected: &str) -> ApiError {
+    ApiError::bad_body(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+        format!("expected `Content-Type: {expected}`"),
+        None,
+    )
+}
+
+fn body_bytes(body: Result<Bytes, axum::extract::rejection::BytesRejection>) -> AppResult<Bytes> {
+    body.map_err(|r| {
         let status = r.status();
         let code = if status == StatusCode::PAYLOAD_TOO_LARGE {
             "body_too_large"
@@ -263,56 +420,73 @@ pub async fn put_route(
             "bad_body"
         };
         ApiError::bad_body(status, code, r.body_text(), None)
-    })?;
+    })
+}
+
+/// Create or replace a route from JSON `{"speed_mps": [...], "grade_rad": [...]}`
+/// (`Content-Type: application/json`) or CSV text (`Content-Type: text/csv`, columns
+/// `time_s,speed_mps[,grade_rad]`); any other content type is 415. The version is the stored
+/// one when the profile is unchanged, else the next; the route's cached tables are dropped.
+/// Acknowledged once durable. Role: admin.
+#[utoipa::path(put, path = "/v1/routes/{id}", params(("id" = String, Path, description = "Route id: 1-64 of [A-Za-z0-9._-], not starting with `.`")),
+    security(("bearer" = [])),
+    request_body(content = RouteUpload, description = "JSON speed profile, or CSV text with Content-Type text/csv"),
+    responses(
+        (status = 200, description = "The stored route", body = RouteSummary),
+        (status = 400, description = "Malformed body", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "Only admin tokens may write routes", body = ErrorBody),
+        (status = 409, description = "The route bounds (number, total size) would be exceeded", body = ErrorBody),
+        (status = 413, description = "Body too large", body = ErrorBody),
+        (status = 415, description = "Content-Type is neither application/json nor text/csv", body = ErrorBody),
+        (status = 422, description = "Invalid profile or route id", body = ErrorBody),
+        (status = 503, description = "The store did not answer; retry", body = ErrorBody),
+    ))]
+pub async fn put_route(
+    State(s): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> AppResult<Json<RouteSummary>> {
     if !valid_route_id(&id) {
         return Err(ApiError::invalid(
             "id",
             "a route id is 1-64 characters of [A-Za-z0-9._-], not starting with `.`",
         ));
     }
-    let content_type = headers
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("application/json");
-    let cycle = if content_type.starts_with("text/csv") || content_type.starts_with("text/plain") {
-        let text = std::str::from_utf8(&body)
-            .map_err(|_| ApiError::invalid("body", "CSV body is not UTF-8"))?;
-        DriveCycle::parse_csv(id.clone(), text).map_err(cycle_error)?
-    } else if content_type.starts_with("application/json") {
-        let upload: RouteUpload = parse_json(&body)?;
-        if upload.speed_mps.len() > s.config.max_route_samples {
-            return Err(ApiError::invalid(
-                "speed_mps",
-                format!(
-                    "{} samples: at most {} allowed",
-                    upload.speed_mps.len(),
-                    s.config.max_route_samples
-                ),
-            ));
+    let media = media_type(&headers);
+    let essence = media.as_ref().map(|m| m.essence_str().to_owned());
+    let max = s.config.max_route_samples;
+    let cycle = match essence.as_deref() {
+        Some("text/csv") => {
+            let body = body_bytes(body)?;
+            let text = std::str::from_utf8(&body)
+                .map_err(|_| ApiError::invalid("body", "CSV body is not UTF-8"))?;
+            DriveCycle::parse_csv(id.clone(), text).map_err(cycle_error)?
         }
-        let n = upload.speed_mps.len();
-        DriveCycle::new(
-            id.clone(),
-            upload.speed_mps,
-            upload.grade_rad.unwrap_or_else(|| vec![0.0; n]),
-        )
-        .map_err(cycle_error)?
-    } else {
-        return Err(ApiError::bad_body(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            format!("Content-Type `{content_type}`: use application/json or text/csv"),
-            None,
-        ));
+        Some("application/json") => {
+            let body = body_bytes(body)?;
+            let upload: RouteUpload = parse_json(&body)?;
+            if upload.speed_mps.len() > max {
+                return Err(ApiError::invalid(
+                    "speed_mps",
+                    format!("{} samples: at most {max} allowed", upload.speed_mps.len()),
+                ));
+            }
+            let n = upload.speed_mps.len();
+            DriveCycle::new(
+                id.clone(),
+                upload.speed_mps,
+                upload.grade_rad.unwrap_or_else(|| vec![0.0; n]),
+            )
+            .map_err(cycle_error)?
+        }
+        _ => return Err(unsupported_media("application/json` or `text/csv")),
     };
-    if cycle.speed_mps().len() > s.config.max_route_samples {
+    if cycle.speed_mps().len() > max {
         return Err(ApiError::invalid(
             "speed_mps",
-            format!(
-                "{} samples: at most {} allowed",
-                cycle.speed_mps().len(),
-                s.config.max_route_samples
-            ),
+            format!("{} samples: at most {max} allowed", cycle.speed_mps().len()),
         ));
     }
     if let Some((k, v)) = cycle
@@ -326,13 +500,418 @@ pub async fn put_route(
             format!("sample {k} is {v} m/s: at most {MAX_ROUTE_SPEED_MPS} m/s allowed"),
         ));
     }
-    let route = s.routes.put(&id, cycle);
-    s.planner.cache().invalidate_route(&id);
-    tracing::info!(route = %id, version = route.version, "route stored");
+    let (route, written) = s
+        .routes
+        .put(&id, cycle, RouteSource::Api)
+        .await
+        .map_err(|e| ApiError::from_store(e, Some("id")))?;
+    if written {
+        s.planner.cache().invalidate_route(&id);
+    }
+    tracing::info!(route = %id, version = route.version, changed = written, "route stored");
     Ok(Json(route.summary()))
 }
 
-/// Liveness: always 200.
+fn vehicle_summary(t: &VehicleType) -> VehicleTypeSummary {
+    VehicleTypeSummary {
+        name: t.name.clone(),
+        version: t.version,
+        created_at: rfc3339_ms(t.created_at_ms),
+    }
+}
+
+/// List the vehicle types (newest version of each). Role: fleet, viewer or admin.
+#[utoipa::path(get, path = "/v1/vehicle-types", security(("bearer" = [])), responses(
+    (status = 200, description = "Every vehicle type", body = VehicleTypeList),
+    (status = 401, description = "No valid bearer token", body = ErrorBody),
+    (status = 403, description = "The token's role may not read vehicle types", body = ErrorBody)))]
+pub async fn list_vehicle_types(State(s): State<Arc<AppState>>) -> Json<VehicleTypeList> {
+    Json(VehicleTypeList {
+        vehicle_types: s
+            .vehicles
+            .list()
+            .iter()
+            .map(|t| vehicle_summary(t))
+            .collect(),
+    })
+}
+
+/// One vehicle type with its parameters. Role: fleet, viewer or admin.
+#[utoipa::path(get, path = "/v1/vehicle-types/{name}", params(("name" = String, Path, description = "Vehicle type")),
+    security(("bearer" = [])),
+    responses(
+        (status = 200, description = "The vehicle type", body = VehicleTypeDetail),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not read vehicle types", body = ErrorBody),
+        (status = 404, description = "Unknown vehicle type", body = ErrorBody),
+    ))]
+pub async fn get_vehicle_type(
+    State(s): State<Arc<AppState>>,
+    Path(name): Path<String>,
+) -> AppResult<Json<VehicleTypeDetail>> {
+    let t = s
+        .vehicles
+        .get(&name)
+        .ok_or_else(|| ApiError::unknown_vehicle_type(Some("name"), &name))?;
+    Ok(Json(VehicleTypeDetail {
+        summary: vehicle_summary(&t),
+        params: t.params.clone(),
+    }))
+}
+
+/// Create or replace a vehicle type: a `hess_model::HessParams` JSON object (missing fields
+/// take the paper's values). Acknowledged once durable. Role: admin.
+#[utoipa::path(put, path = "/v1/vehicle-types/{name}", params(("name" = String, Path, description = "Vehicle type: 1-64 of [A-Za-z0-9._-], not starting with `.`")),
+    security(("bearer" = [])),
+    request_body(content = Object, description = "HessParams JSON: vehicle, battery, supercap, cost"),
+    responses(
+        (status = 200, description = "The stored vehicle type", body = VehicleTypeDetail),
+        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "Only admin tokens may write vehicle types", body = ErrorBody),
+        (status = 409, description = "The vehicle-type bounds would be exceeded", body = ErrorBody),
+        (status = 415, description = "Content-Type is not application/json", body = ErrorBody),
+        (status = 422, description = "A parameter is invalid (named)", body = ErrorBody),
+    ))]
+pub async fn put_vehicle_type(
+    State(s): State<Arc<AppState>>,
+    Path(name): Path<String>,
+    ApiJson(params): ApiJson<HessParams>,
+) -> AppResult<Json<VehicleTypeDetail>> {
+    if !ems_api::valid_vehicle_type(&name) {
+        return Err(ApiError::invalid(
+            "name",
+            "a vehicle type is 1-64 characters of [A-Za-z0-9._-], not starting with `.`",
+        ));
+    }
+    let (t, written) = s.vehicles.put(&name, params).await.map_err(|e| match e {
+        VehicleError::Invalid(m) => ApiError::invalid("params", m),
+        VehicleError::Store(e) => ApiError::from_store(e, Some("name")),
+    })?;
+    tracing::info!(vehicle_type = %name, version = t.version, changed = written, "vehicle type stored");
+    Ok(Json(VehicleTypeDetail {
+        summary: vehicle_summary(&t),
+        params: t.params.clone(),
+    }))
+}
+
+fn check_trip(r: &TripReport) -> AppResult<()> {
+    check_bus_id(&r.bus_id)?;
+    if !ems_api::valid_trip_id(&r.trip_id) {
+        return Err(ApiError::invalid(
+            "trip_id",
+            "trip_id must be 1..=128 printable characters",
+        ));
+    }
+    if !valid_route_id(&r.route_id) {
+        return Err(ApiError::invalid("route_id", "not a route id"));
+    }
+    parse_time("trip_start", &r.trip_start)?;
+    finite_in("from_s", r.from_s, 0.0, 1e7)?;
+    finite_in("to_s", r.to_s, r.from_s, 1e7)?;
+    for (field, x) in [
+        ("cost.aging_usd", r.cost.aging_usd),
+        ("cost.electric_usd", r.cost.electric_usd),
+        ("cost.penalty_usd", r.cost.penalty_usd),
+        ("settled_usd", r.settled_usd),
+    ] {
+        finite_in(field, x, -1e9, 1e9)?;
+    }
+    finite_in("fallback_s", r.fallback_s, 0.0, 1e7)?;
+    if let Some(p) = r.observed_plf {
+        finite_in("observed_plf", p, 0.0, 1.0)?;
+    }
+    if r.rejected_plans.len() > 64 || r.rejected_plans.keys().any(|k| k.len() > 64) {
+        return Err(ApiError::invalid(
+            "rejected_plans",
+            "at most 64 reasons of at most 64 characters",
+        ));
+    }
+    Ok(())
+}
+
+/// Store a trip report, once per (bus_id, trip_id): 201 when stored now, 200 when the same
+/// report was stored before (a retry), 409 when it was stored with other content.
+/// Acknowledged once durable. Role: fleet or admin.
+#[utoipa::path(post, path = "/v1/trips", request_body = TripReport, security(("bearer" = [])),
+    responses(
+        (status = 201, description = "Stored", body = TripAck),
+        (status = 200, description = "Stored before (a re-sent report): nothing changed", body = TripAck),
+        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not report trips", body = ErrorBody),
+        (status = 409, description = "This trip was reported before with other content", body = ErrorBody),
+        (status = 415, description = "Content-Type is not application/json", body = ErrorBody),
+        (status = 422, description = "A field is invalid (named)", body = ErrorBody),
+        (status = 503, description = "The store did not answer; retry", body = ErrorBody),
+    ))]
+pub async fn post_trip(
+    State(s): State<Arc<AppState>>,
+    ApiJson(report): ApiJson<TripReport>,
+) -> AppResult<Response> {
+    check_trip(&report)?;
+    let record = TripRecord {
+        bus_id: report.bus_id.clone(),
+        trip_id: report.trip_id.clone(),
+        received_at_ms: ems_store::now_ms(),
+        route_id: report.route_id.clone(),
+        trip_start: report.trip_start.clone(),
+        from_s: report.from_s,
+        to_s: report.to_s,
+        aging_usd: report.cost.aging_usd,
+        electric_usd: report.cost.electric_usd,
+        penalty_usd: report.cost.penalty_usd,
+        settled_usd: report.settled_usd,
+        fallback_s: report.fallback_s,
+        rejected_plans: report.rejected_plans.values().sum(),
+        observed_plf: report.observed_plf,
+        body: serde_json::to_string(&report).map_err(|e| ApiError::internal(e.to_string()))?,
+    };
+    let outcome = s
+        .store
+        .put_trip(&record)
+        .await
+        .map_err(|e| ApiError::from_store(e, Some("trip_id")))?;
+    let created = outcome == TripInsert::Created;
+    if created {
+        s.metrics.trip_reports.inc();
+    }
+    let status = if created {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
+    Ok((
+        status,
+        Json(TripAck {
+            bus_id: report.bus_id,
+            trip_id: report.trip_id,
+            created,
+        }),
+    )
+        .into_response())
+}
+
+/// Stored trip reports, newest first. Role: viewer or admin.
+#[utoipa::path(get, path = "/v1/trips", params(ListQuery), security(("bearer" = [])),
+    responses(
+        (status = 200, description = "Trip reports", body = TripList),
+        (status = 400, description = "Malformed query", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not read trip reports", body = ErrorBody),
+        (status = 422, description = "A query value is invalid", body = ErrorBody),
+    ))]
+pub async fn list_trips(
+    State(s): State<Arc<AppState>>,
+    q: Result<Query<ListQuery>, QueryRejection>,
+) -> AppResult<Json<TripList>> {
+    let (bus_id, since_ms, limit) = ListQuery::resolve(q)?;
+    let rows = s
+        .store
+        .trips(&ems_store::TripQuery {
+            bus_id,
+            since_ms,
+            limit,
+        })
+        .await
+        .map_err(|e| ApiError::from_store(e, None))?;
+    let trips = rows
+        .into_iter()
+        .map(|r| {
+            let report: TripReport = serde_json::from_str(&r.body)
+                .map_err(|e| ApiError::internal(format!("stored trip report: {e}")))?;
+            Ok(StoredTrip {
+                report,
+                received_at: rfc3339_ms(r.received_at_ms),
+            })
+        })
+        .collect::<AppResult<Vec<_>>>()?;
+    Ok(Json(TripList { trips }))
+}
+
+fn parse_enum<T: serde::de::DeserializeOwned>(text: &str) -> AppResult<T> {
+    serde_json::from_value(serde_json::Value::String(text.to_owned()))
+        .map_err(|e| ApiError::internal(format!("stored value `{}`: {e}", echo(text))))
+}
+
+/// The plan log, newest first. Role: viewer or admin.
+#[utoipa::path(get, path = "/v1/plans", params(ListQuery), security(("bearer" = [])),
+    responses(
+        (status = 200, description = "Plan-log entries (best effort: see the README)", body = PlanLogList),
+        (status = 400, description = "Malformed query", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not read the plan log", body = ErrorBody),
+        (status = 422, description = "A query value is invalid", body = ErrorBody),
+    ))]
+pub async fn list_plans(
+    State(s): State<Arc<AppState>>,
+    q: Result<Query<ListQuery>, QueryRejection>,
+) -> AppResult<Json<PlanLogList>> {
+    let (bus_id, since_ms, limit) = ListQuery::resolve(q)?;
+    let rows = s
+        .store
+        .plans(&ems_store::PlanQuery {
+            bus_id,
+            since_ms,
+            limit,
+        })
+        .await
+        .map_err(|e| ApiError::from_store(e, None))?;
+    let plans = rows
+        .into_iter()
+        .map(|e| {
+            Ok(PlanLogRecord {
+                rule: match (e.rule_slope, e.rule_intercept_w) {
+                    (Some(slope), Some(intercept_w)) => Some(ems_api::Rule { slope, intercept_w }),
+                    _ => None,
+                },
+                plf_source: parse_enum::<PlfSource>(&e.plf_source)?,
+                rule_source: parse_enum::<RuleSource>(&e.rule_source)?,
+                plan_id: e.plan_id,
+                bus_id: e.bus_id,
+                issued_at: rfc3339_ms(e.issued_at_ms),
+                route_id: e.route_id,
+                route_version: e.route_version,
+                vehicle_type: e.vehicle_type,
+                vehicle_type_version: e.vehicle_type_version,
+                model_version: e.model_version,
+                position_s: e.position_s,
+                soc_bat: e.soc_bat,
+                soc_sc: e.soc_sc,
+                soh: e.soh,
+                predicted_plf: e.predicted_plf,
+                plf_used: e.plf_used,
+                expected_cost_usd: e.expected_cost_usd,
+                latency_ms: e.latency_ms,
+            })
+        })
+        .collect::<AppResult<Vec<_>>>()?;
+    Ok(Json(PlanLogList { plans }))
+}
+
+fn model_summary(m: ems_store::ModelInfo) -> ModelSummary {
+    let metrics = m
+        .metrics
+        .as_object()
+        .map(|o| {
+            o.iter()
+                .filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x)))
+                .collect()
+        })
+        .unwrap_or_default();
+    ModelSummary {
+        version: m.version,
+        name: m.name,
+        kind: m.kind,
+        line: m.line,
+        trained_from: m.trained_from,
+        trained_to: m.trained_to,
+        metrics,
+        active: m.active,
+        created_at: rfc3339_ms(m.created_at_ms),
+    }
+}
+
+/// The registered PLF models. Role: viewer or admin.
+#[utoipa::path(get, path = "/v1/models", security(("bearer" = [])), responses(
+    (status = 200, description = "Every registered model, oldest first", body = ModelList),
+    (status = 401, description = "No valid bearer token", body = ErrorBody),
+    (status = 403, description = "The token's role may not read models", body = ErrorBody)))]
+pub async fn list_models(State(s): State<Arc<AppState>>) -> AppResult<Json<ModelList>> {
+    let models = s
+        .store
+        .models()
+        .await
+        .map_err(|e| ApiError::from_store(e, None))?;
+    Ok(Json(ModelList {
+        models: models.into_iter().map(model_summary).collect(),
+    }))
+}
+
+/// `?activate=` of `POST /v1/models`.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ModelQuery {
+    /// Make it the active model at once (default false).
+    pub activate: Option<bool>,
+}
+
+/// Register a saved PLF predictor (the JSON `ems-lab predictors --save-model` writes; it is
+/// validated, not trusted). Registering an identical predictor returns its version.
+/// Role: admin.
+#[utoipa::path(post, path = "/v1/models", params(ModelQuery), security(("bearer" = [])),
+    request_body(content = Object, description = "A saved plf predictor"),
+    responses(
+        (status = 201, description = "Registered", body = ModelSummary),
+        (status = 200, description = "An identical model was registered before", body = ModelSummary),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "Only admin tokens may register models", body = ErrorBody),
+        (status = 415, description = "Content-Type is not application/json", body = ErrorBody),
+        (status = 422, description = "Not a valid saved predictor", body = ErrorBody),
+    ))]
+pub async fn post_model(
+    State(s): State<Arc<AppState>>,
+    q: Result<Query<ModelQuery>, QueryRejection>,
+    headers: HeaderMap,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+) -> AppResult<Response> {
+    let Query(q) = q.map_err(|r| {
+        ApiError::bad_body(
+            StatusCode::BAD_REQUEST,
+            "bad_query",
+            echo(&r.body_text()),
+            None,
+        )
+    })?;
+    if media_type(&headers).is_none_or(|m| m.essence_str() != "application/json") {
+        return Err(unsupported_media("application/json"));
+    }
+    let body = body_bytes(body)?;
+    let text = std::str::from_utf8(&body)
+        .map_err(|_| ApiError::invalid("body", "the body is not UTF-8"))?;
+    let predictor = plf::Predictor::from_json(text).map_err(|e| {
+        ApiError::invalid(
+            "body",
+            crate::error::clip_quoted(&format!("not a saved predictor: {e}")),
+        )
+    })?;
+    let info = s
+        .register_predictor(predictor, q.activate.unwrap_or(false))
+        .await
+        .map_err(|e| ApiError::from_store(e, None))?;
+    let status = if info.written {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
+    Ok((status, Json(model_summary(info))).into_response())
+}
+
+/// Make a registered model the one plans are made with. Role: admin.
+#[utoipa::path(post, path = "/v1/models/{version}/activate", params(("version" = u64, Path, description = "Model version")),
+    security(("bearer" = [])),
+    responses(
+        (status = 200, description = "Active now", body = ModelSummary),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "Only admin tokens may activate models", body = ErrorBody),
+        (status = 404, description = "No such model version", body = ErrorBody),
+    ))]
+pub async fn activate_model(
+    State(s): State<Arc<AppState>>,
+    Path(version): Path<String>,
+) -> AppResult<Json<ModelSummary>> {
+    let version: u64 = version.parse().map_err(|_| {
+        ApiError::invalid(
+            "version",
+            format!("`{}` is not a model version", echo(&version)),
+        )
+    })?;
+    let info = s.activate(version).await?;
+    Ok(Json(model_summary(info)))
+}
+
+/// Liveness: always 200. Open (no token).
 #[utoipa::path(get, path = "/healthz", responses((status = 200, description = "Alive", body = Health)))]
 pub async fn healthz() -> Json<Health> {
     Json(Health {
@@ -341,7 +920,7 @@ pub async fn healthz() -> Json<Health> {
     })
 }
 
-/// Readiness: 503 until the PLF model is trained or loaded.
+/// Readiness: 503 until the PLF model is trained or loaded. Open (no token).
 #[utoipa::path(get, path = "/readyz", responses(
     (status = 200, description = "Ready", body = Health),
     (status = 503, description = "Still starting", body = Health)))]
@@ -363,8 +942,12 @@ pub async fn readyz(State(s): State<Arc<AppState>>) -> Response {
     }
 }
 
-/// Prometheus metrics (OpenMetrics text).
-#[utoipa::path(get, path = "/metrics", responses((status = 200, description = "OpenMetrics text", content_type = "application/openmetrics-text", body = String)))]
+/// Prometheus metrics (OpenMetrics text). Role: viewer or admin (a scraper sends a viewer
+/// token: open on the service port, the metrics would tell anyone the fleet's activity).
+#[utoipa::path(get, path = "/metrics", security(("bearer" = [])), responses(
+    (status = 200, description = "OpenMetrics text", content_type = "application/openmetrics-text", body = String),
+    (status = 401, description = "No valid bearer token", body = ErrorBody),
+    (status = 403, description = "The token's role may not read metrics", body = ErrorBody)))]
 pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
     (
         [(
@@ -386,13 +969,24 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
     paths(
         plan,
         predict,
+        post_trip,
+        list_trips,
+        list_plans,
         list_routes,
         get_route,
+        route_versions,
         put_route,
+        list_vehicle_types,
+        get_vehicle_type,
+        put_vehicle_type,
+        list_models,
+        post_model,
+        activate_model,
         healthz,
         readyz,
         metrics
     ),
+    modifiers(&BearerAuth),
     components(schemas(
         PlanRequest,
         PlanResponse,
@@ -412,12 +1006,47 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
         RouteList,
         RouteDetail,
         RouteUpload,
+        RouteVersion,
+        RouteVersions,
+        VehicleTypeSummary,
+        VehicleTypeList,
+        VehicleTypeDetail,
+        ModelSummary,
+        ModelList,
+        TripReport,
+        TripAck,
+        StoredTrip,
+        TripList,
+        PlanLogRecord,
+        PlanLogList,
         ErrorBody,
         ems_api::ErrorDetail,
         Health
     ))
 )]
 pub struct ApiDoc;
+
+/// Declares the bearer-token scheme the `security(("bearer" = []))` of each path refers to.
+struct BearerAuth;
+
+impl utoipa::Modify for BearerAuth {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some(
+                        "A token of role fleet (plan, predict, trip reports, read routes and \
+                         vehicle types), viewer (read-only GETs, /metrics) or admin (everything).",
+                    ))
+                    .build(),
+            ),
+        );
+    }
+}
 
 /// The OpenAPI document as pretty JSON (what `proto/openapi.json` holds).
 pub fn openapi_json() -> String {

@@ -27,6 +27,9 @@ use crate::metrics::Metrics;
 pub struct TableKey {
     pub route_id: String,
     pub route_version: u64,
+    /// The bus's vehicle type and its version (the HESS the table is solved for).
+    pub vehicle_type: String,
+    pub vehicle_type_version: u64,
     pub plf_bucket: i64,
     pub soh_bucket: i64,
     pub soc_bat_bucket: i64,
@@ -196,7 +199,7 @@ impl TableCache {
     }
 
     /// The solved table closest to `key` among those of the same route, route version,
-    /// model and target: nearest PLF bucket first, then battery SOC, then SOH (the order of
+    /// vehicle type, model and target: nearest PLF bucket first, then battery SOC, then SOH (the order of
     /// their effect on the optimal split: §4.2's loading effect is large, §4.1's aging
     /// effect small). A roll-out from it is a far better reference than none — without a
     /// plan the bus runs the pure rule — and the next poll gets the exact table.
@@ -208,6 +211,8 @@ impl TableCache {
             .filter(|(k, _)| {
                 k.route_id == key.route_id
                     && k.route_version == key.route_version
+                    && k.vehicle_type == key.vehicle_type
+                    && k.vehicle_type_version == key.vehicle_type_version
                     && k.model_version == key.model_version
                     && k.soc_sc_target_bucket == key.soc_sc_target_bucket
             })
@@ -270,6 +275,8 @@ mod tests {
         TableKey {
             route_id: "r".into(),
             route_version: 1,
+            vehicle_type: "paper-bus".into(),
+            vehicle_type_version: 1,
             plf_bucket: plf,
             soh_bucket: 100,
             soc_bat_bucket: 12,

@@ -4,6 +4,11 @@
 //! Precedence, highest first: command-line flag, environment variable, TOML file
 //! (`--config FILE` / `EMS_CONFIG`), built-in default. The TOML file uses the
 //! field names of [`Config`] (e.g. `bind = "127.0.0.1:9000"`, `cache_mb = 256`).
+//!
+//! Bearer tokens are secrets: they never enter the TOML file, the logs or `Debug` output.
+//! They come from files (`--fleet-token-file`, `--admin-token-file`, `--viewer-token-file`,
+//! one token a line) or the environment (`EMS_FLEET_TOKENS`, `EMS_ADMIN_TOKENS`,
+//! `EMS_VIEWER_TOKENS`, comma-separated), and [`Config::tokens`] keeps only their digests.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -14,6 +19,18 @@ use ems_plan::PlannerConfig;
 use serde::{Deserialize, Serialize};
 
 pub use ems_api::PlanningMode;
+
+use crate::auth::{Role, Tokens};
+
+/// How log lines are written on stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum LogFormat {
+    /// Human-readable lines (coloured only when stderr is a terminal).
+    Text,
+    /// One JSON object a line (for log collectors).
+    Json,
+}
 
 fn parse_planning(text: &str) -> Result<PlanningMode, String> {
     text.parse()
@@ -95,12 +112,49 @@ pub struct Config {
     /// Guard SOCs sent with the rule (§3.2.3).
     pub rule_soc_sc_low: f64,
     pub rule_soc_sc_high: f64,
+    /// The store: `sqlite://PATH` (created on first start) or `postgres://…`.
+    pub database_url: String,
+    /// Plan-log entries, trip reports and superseded route/vehicle versions older than this
+    /// many days are pruned (hourly).
+    pub retain_days: u32,
+    /// Most routes, and most MiB of route profiles (newest versions).
+    pub max_routes: u64,
+    pub max_route_mb: u64,
+    /// Most vehicle types.
+    pub max_vehicle_types: u64,
+    /// Plan-log entries waiting to be written; beyond it new ones are dropped (counted).
+    pub plan_log_queue: usize,
+    /// Serve without authentication on a non-loopback address (never in production).
+    pub insecure_no_auth: bool,
+    /// Files of bearer tokens, one a line, per role.
+    pub fleet_token_file: Option<PathBuf>,
+    pub admin_token_file: Option<PathBuf>,
+    pub viewer_token_file: Option<PathBuf>,
+    /// After SIGTERM: how long in-flight requests may finish before connections are closed, s.
+    pub shutdown_grace_s: f64,
+    /// Longest wait for a request's headers, s; hyper starts this clock whenever a connection
+    /// waits for a request, so it is also the idle keep-alive timeout.
+    pub header_read_timeout_s: f64,
+    /// Longest time to receive a request body, s.
+    pub body_timeout_s: f64,
+    /// Most open client connections; further ones wait in the listen backlog.
+    pub max_connections: usize,
+    /// Log line format on stderr.
+    pub log_format: LogFormat,
+    /// OTLP/HTTP endpoint for trace export (build with `--features otel`), e.g.
+    /// `http://127.0.0.1:4318/v1/traces`.
+    pub otlp_endpoint: Option<String>,
+    /// Bearer tokens (digests only), from the token files and `EMS_*_TOKENS`; never serialised.
+    #[serde(skip)]
+    pub tokens: Tokens,
 }
 
 impl Default for Config {
     fn default() -> Self {
         Self {
-            bind: SocketAddr::from(([0, 0, 0, 0], 8080)),
+            // Loopback by default: without tokens the service only serves this machine (see
+            // `auth`); deployments bind 0.0.0.0 and configure tokens.
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: None,
             line: 11,
             routes_dir: None,
@@ -123,6 +177,23 @@ impl Default for Config {
             min_demand_std_w: ems_plan::MIN_DEMAND_STD_W,
             rule_soc_sc_low: SocGuards::DEFAULT.soc_sc_low,
             rule_soc_sc_high: SocGuards::DEFAULT.soc_sc_high,
+            database_url: ems_store::DEFAULT_DATABASE_URL.to_owned(),
+            retain_days: 30,
+            max_routes: ems_store::Limits::default().max_routes,
+            max_route_mb: ems_store::Limits::default().max_route_bytes / (1024 * 1024),
+            max_vehicle_types: ems_store::Limits::default().max_vehicle_types,
+            plan_log_queue: 10_000,
+            insecure_no_auth: false,
+            fleet_token_file: None,
+            admin_token_file: None,
+            viewer_token_file: None,
+            shutdown_grace_s: 10.0,
+            header_read_timeout_s: 30.0,
+            body_timeout_s: 30.0,
+            max_connections: 4096,
+            log_format: LogFormat::Text,
+            otlp_endpoint: None,
+            tokens: Tokens::default(),
         }
     }
 }
@@ -155,6 +226,22 @@ impl Config {
                 "{name} {w} must be in (0, 1]"
             );
         }
+        anyhow::ensure!(self.retain_days >= 1, "retain_days must be >= 1");
+        anyhow::ensure!(self.max_routes >= 1, "max_routes must be >= 1");
+        anyhow::ensure!(self.max_connections >= 1, "max_connections must be >= 1");
+        anyhow::ensure!(self.plan_log_queue >= 1, "plan_log_queue must be >= 1");
+        for (name, s) in [
+            ("shutdown_grace_s", self.shutdown_grace_s),
+            ("header_read_timeout_s", self.header_read_timeout_s),
+            ("body_timeout_s", self.body_timeout_s),
+        ] {
+            anyhow::ensure!(
+                s.is_finite() && (0.001..=86_400.0).contains(&s),
+                "{name} {s} must be in [0.001, 86400] s"
+            );
+        }
+        ems_store::Backend::of_url(&self.database_url)
+            .map_err(|e| anyhow::anyhow!("database_url: {e}"))?;
         let (lo, hi) = (planner.dp.grid.soc_sc_min, planner.dp.grid.soc_sc_max);
         anyhow::ensure!(
             self.soc_sc_target.is_finite() && (lo..=hi).contains(&self.soc_sc_target),
@@ -180,6 +267,16 @@ impl Config {
                 soc_sc_high: self.rule_soc_sc_high,
             },
             ..PlannerConfig::default()
+        }
+    }
+
+    /// The store's bounds.
+    pub fn store_limits(&self) -> ems_store::Limits {
+        ems_store::Limits {
+            max_routes: self.max_routes,
+            max_route_bytes: self.max_route_mb.saturating_mul(1024 * 1024),
+            max_vehicle_types: self.max_vehicle_types,
+            ..ems_store::Limits::default()
         }
     }
 
@@ -209,7 +306,7 @@ pub struct Args {
     /// TOML file with any of the settings below (field names as in the long flags, with `_`).
     #[arg(long, env = "EMS_CONFIG")]
     pub config: Option<PathBuf>,
-    /// Address to listen on [default: 0.0.0.0:8080].
+    /// Address to listen on [default: 127.0.0.1:8080; without tokens only a loopback address is allowed].
     #[arg(long, env = "EMS_BIND")]
     pub bind: Option<SocketAddr>,
     /// Directory with real boardings, weather and calendar files [default: embedded synthetic history].
@@ -266,6 +363,60 @@ pub struct Args {
     /// Battery-SOC bucket width of the shared cache [default: 0.05].
     #[arg(long, env = "EMS_SOC_BAT_BUCKET")]
     pub soc_bat_bucket: Option<f64>,
+    /// The store: sqlite://PATH (created on first start) or postgres://USER@HOST/DB [default: sqlite://ems-state/ems.db].
+    #[arg(long, env = "EMS_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<String>,
+    /// Days of plan log, trip reports and superseded route versions kept [default: 30].
+    #[arg(long, env = "EMS_RETAIN_DAYS")]
+    pub retain_days: Option<u32>,
+    /// Most routes [default: 1000].
+    #[arg(long, env = "EMS_MAX_ROUTES")]
+    pub max_routes: Option<u64>,
+    /// Most MiB of route profiles in all [default: 256].
+    #[arg(long, env = "EMS_MAX_ROUTE_MB")]
+    pub max_route_mb: Option<u64>,
+    /// Most vehicle types [default: 100].
+    #[arg(long, env = "EMS_MAX_VEHICLE_TYPES")]
+    pub max_vehicle_types: Option<u64>,
+    /// File of fleet tokens (plan, predict, trip reports, read routes and vehicle types), one a line.
+    #[arg(long, env = "EMS_FLEET_TOKEN_FILE")]
+    pub fleet_token_file: Option<PathBuf>,
+    /// File of admin tokens (everything), one a line.
+    #[arg(long, env = "EMS_ADMIN_TOKEN_FILE")]
+    pub admin_token_file: Option<PathBuf>,
+    /// File of viewer tokens (read-only GETs, /metrics), one a line.
+    #[arg(long, env = "EMS_VIEWER_TOKEN_FILE")]
+    pub viewer_token_file: Option<PathBuf>,
+    /// Fleet tokens, comma-separated (environment only: a flag would show in `ps`).
+    #[arg(long, env = "EMS_FLEET_TOKENS", hide = true, hide_env_values = true)]
+    pub fleet_tokens: Option<String>,
+    /// Admin tokens, comma-separated (environment only).
+    #[arg(long, env = "EMS_ADMIN_TOKENS", hide = true, hide_env_values = true)]
+    pub admin_tokens: Option<String>,
+    /// Viewer tokens, comma-separated (environment only).
+    #[arg(long, env = "EMS_VIEWER_TOKENS", hide = true, hide_env_values = true)]
+    pub viewer_tokens: Option<String>,
+    /// Serve without authentication on a non-loopback address (never in production).
+    #[arg(long, env = "EMS_INSECURE_NO_AUTH")]
+    pub insecure_no_auth: bool,
+    /// After SIGTERM, seconds in-flight requests may take before connections are closed [default: 10].
+    #[arg(long, env = "EMS_SHUTDOWN_GRACE_S")]
+    pub shutdown_grace_s: Option<f64>,
+    /// Longest wait for a request's headers, also the idle keep-alive timeout, s [default: 30].
+    #[arg(long, env = "EMS_HEADER_READ_TIMEOUT_S")]
+    pub header_read_timeout_s: Option<f64>,
+    /// Longest time to receive a request body, s [default: 30].
+    #[arg(long, env = "EMS_BODY_TIMEOUT_S")]
+    pub body_timeout_s: Option<f64>,
+    /// Most open client connections [default: 4096].
+    #[arg(long, env = "EMS_MAX_CONNECTIONS")]
+    pub max_connections: Option<usize>,
+    /// Log format on stderr: text or json [default: text, without colour unless stderr is a terminal].
+    #[arg(long, env = "EMS_LOG_FORMAT", value_enum)]
+    pub log_format: Option<LogFormat>,
+    /// OTLP/HTTP trace endpoint (a build with `--features otel`), e.g. http://127.0.0.1:4318/v1/traces.
+    #[arg(long, env = "EMS_OTLP_ENDPOINT")]
+    pub otlp_endpoint: Option<String>,
 }
 
 impl Args {
@@ -299,8 +450,47 @@ impl Args {
             horizon_s,
             plf_bucket,
             soh_bucket,
-            soc_bat_bucket
+            soc_bat_bucket,
+            retain_days,
+            max_routes,
+            max_route_mb,
+            max_vehicle_types,
+            shutdown_grace_s,
+            header_read_timeout_s,
+            body_timeout_s,
+            max_connections,
+            log_format
         );
+        if let Some(url) = &self.database_url {
+            c.database_url.clone_from(url);
+        }
+        if self.otlp_endpoint.is_some() {
+            c.otlp_endpoint.clone_from(&self.otlp_endpoint);
+        }
+        c.insecure_no_auth |= self.insecure_no_auth;
+        for (field, value) in [
+            (&mut c.fleet_token_file, &self.fleet_token_file),
+            (&mut c.admin_token_file, &self.admin_token_file),
+            (&mut c.viewer_token_file, &self.viewer_token_file),
+        ] {
+            if value.is_some() {
+                field.clone_from(value);
+            }
+        }
+        let mut tokens = Tokens::default();
+        for (role, file, list) in [
+            (Role::Fleet, &c.fleet_token_file, &self.fleet_tokens),
+            (Role::Admin, &c.admin_token_file, &self.admin_tokens),
+            (Role::Viewer, &c.viewer_token_file, &self.viewer_tokens),
+        ] {
+            if let Some(path) = file {
+                tokens.add_file(role, path)?;
+            }
+            if let Some(list) = list {
+                tokens.add_list(role, list);
+            }
+        }
+        c.tokens = tokens;
         if self.data_dir.is_some() {
             c.data_dir = self.data_dir.clone();
         }
@@ -323,7 +513,8 @@ mod tests {
     fn defaults_are_valid_and_match_spec() {
         let c = Config::default();
         c.validate().unwrap();
-        assert_eq!(c.bind.to_string(), "0.0.0.0:8080");
+        assert_eq!(c.bind.to_string(), "127.0.0.1:8080");
+        assert_eq!(c.database_url, "sqlite://ems-state/ems.db");
         assert_eq!(c.planner_config().dp, ems_dp::DpConfig::default());
         assert_eq!(c.planner_config().guards, SocGuards::DEFAULT);
     }

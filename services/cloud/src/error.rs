@@ -1,6 +1,9 @@
 //! The one error type of the HTTP layer, [`ApiError`], and the JSON extractor
 //! [`ApiJson`] whose rejections become `{"error": {"code", "message", "field"}}`
 //! answers instead of axum's plain-text ones.
+//!
+//! A message never carries more than a short prefix of what the client sent ([`echo`],
+//! [`clip_quoted`]): a 1 MB route id is answered with its first 64 characters and `…`.
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
@@ -19,8 +22,53 @@ pub struct ApiError {
     pub retry_after_s: Option<u32>,
 }
 
+/// Most characters of client input repeated in a message.
+pub const ECHO_CHARS: usize = 64;
+
+/// Longest message of an error answer, characters (a last bound, after [`echo`]).
+const MAX_MESSAGE_CHARS: usize = 512;
+
+/// `text` for a message: at most [`ECHO_CHARS`] characters, then `…`.
+pub fn echo(text: &str) -> String {
+    if text.chars().count() <= ECHO_CHARS {
+        text.to_owned()
+    } else {
+        let mut s: String = text.chars().take(ECHO_CHARS).collect();
+        s.push('…');
+        s
+    }
+}
+
+/// Shortens every quoted part (between `"…"` or `` `…` ``) of a parser's message with
+/// [`echo`]: serde quotes the offending input (an unknown variant, a string of the wrong type).
+pub fn clip_quoted(message: &str) -> String {
+    let mut out = String::with_capacity(message.len().min(1024));
+    let mut quoted = String::new();
+    let mut open: Option<char> = None;
+    for c in message.chars() {
+        match open {
+            Some(q) if c == q => {
+                out.push_str(&echo(&quoted));
+                out.push(c);
+                quoted.clear();
+                open = None;
+            }
+            Some(_) => quoted.push(c),
+            None => {
+                out.push(c);
+                if c == '"' || c == '`' {
+                    open = Some(c);
+                }
+            }
+        }
+    }
+    out.push_str(&echo(&quoted));
+    out
+}
+
 impl ApiError {
-    fn new(
+    /// An error answer: status, stable code, message, blamed field.
+    pub fn new(
         status: StatusCode,
         code: &'static str,
         message: impl Into<String>,
@@ -60,7 +108,7 @@ impl ApiError {
         Self::new(
             StatusCode::NOT_FOUND,
             "unknown_route",
-            format!("route `{id}` is not known (see GET /v1/routes)"),
+            format!("route `{}` is not known (see GET /v1/routes)", echo(id)),
             field,
         )
     }
@@ -70,9 +118,54 @@ impl ApiError {
         Self::new(
             StatusCode::NOT_FOUND,
             "not_found",
-            format!("no endpoint at `{path}`"),
+            format!("no endpoint at `{}`", echo(path)),
             None,
         )
+    }
+
+    /// 404: no such vehicle type.
+    pub fn unknown_vehicle_type(field: Option<&str>, name: &str) -> Self {
+        Self::new(
+            StatusCode::NOT_FOUND,
+            "unknown_vehicle_type",
+            format!(
+                "vehicle type `{}` is not known (see GET /v1/vehicle-types)",
+                echo(name)
+            ),
+            field,
+        )
+    }
+
+    /// 401: no valid bearer token.
+    pub fn unauthorized(message: &str) -> Self {
+        Self::new(StatusCode::UNAUTHORIZED, "unauthorized", message, None)
+    }
+
+    /// The answer to a store failure: the caller's (bounds, conflicts, missing entries) as
+    /// 4xx, the database's as 503 + Retry-After (logged; the client may retry).
+    pub fn from_store(e: ems_store::StoreError, field: Option<&str>) -> Self {
+        use ems_store::StoreError as E;
+        match e {
+            e @ E::LimitExceeded { .. } => Self::new(
+                StatusCode::CONFLICT,
+                "limit_exceeded",
+                format!("{e} (see --max-routes, --max-route-mb, --max-vehicle-types)"),
+                field,
+            ),
+            E::Conflict(m) => Self::new(StatusCode::CONFLICT, "conflict", m, field),
+            E::NotFound(m) => Self::new(StatusCode::NOT_FOUND, "not_found", m, field),
+            e => {
+                tracing::error!(error = %e, "store failure");
+                let mut err = Self::new(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "store_unavailable",
+                    "the store did not complete the write or read: retry later",
+                    None,
+                );
+                err.retry_after_s = Some(1);
+                err
+            }
+        }
     }
 
     /// 503: too many solves pending; retry soon.
@@ -140,7 +233,7 @@ impl ApiError {
             return Self::bad_body(
                 StatusCode::BAD_REQUEST,
                 "malformed_json",
-                inner.to_string(),
+                clip_quoted(&inner.to_string()),
                 None,
             );
         }
@@ -152,9 +245,10 @@ impl ApiError {
         } else {
             Some(path)
         };
+        let field = field.map(|f| echo(&f));
         let message = match &field {
-            Some(f) => format!("{f}: {inner}"),
-            None => inner.to_string(),
+            Some(f) => format!("{f}: {}", clip_quoted(&inner.to_string())),
+            None => clip_quoted(&inner.to_string()),
         };
         Self::bad_body(
             StatusCode::UNPROCESSABLE_ENTITY,
@@ -177,10 +271,17 @@ fn named_field(text: &str) -> Option<String> {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let message = if self.message.chars().count() > MAX_MESSAGE_CHARS {
+            let mut m: String = self.message.chars().take(MAX_MESSAGE_CHARS).collect();
+            m.push('…');
+            m
+        } else {
+            self.message
+        };
         let body = ErrorBody {
             error: ErrorDetail {
                 code: self.code.to_owned(),
-                message: self.message,
+                message,
                 field: self.field,
             },
         };
@@ -274,6 +375,17 @@ mod tests {
         let mut de = serde_json::Deserializer::from_str(text);
         let e = serde_path_to_error::deserialize::<_, Probe>(&mut de).unwrap_err();
         ApiError::from_json_error(e)
+    }
+
+    #[test]
+    fn messages_repeat_only_a_short_prefix_of_the_input() {
+        let long = "x".repeat(10_000);
+        assert_eq!(echo(&long).chars().count(), ECHO_CHARS + 1);
+        let e = reject(&format!(r#"{{"soc_sc": "{long}", "times": []}}"#));
+        assert!(e.message.len() < 300, "{}", e.message);
+        assert_eq!(clip_quoted("a `b` c"), "a `b` c");
+        let e = ApiError::unknown_route(None, &long);
+        assert!(e.message.len() < 200);
     }
 
     #[test]

@@ -1,16 +1,14 @@
-//! `ems-cloud` binary: parse the configuration, listen, serve until SIGTERM/SIGINT.
+//! `ems-cloud` binary: parse the configuration, set up logging, listen, serve until
+//! SIGTERM/SIGINT (bounded by `--shutdown-grace-s`).
 
 use anyhow::Context;
 use clap::Parser;
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .init();
     let config = ems_cloud::Args::parse().resolve()?;
+    let _telemetry =
+        ems_cloud::telemetry::init(config.log_format, config.otlp_endpoint.as_deref())?;
     let listener = tokio::net::TcpListener::bind(config.bind)
         .await
         .with_context(|| format!("binding {}", config.bind))?;

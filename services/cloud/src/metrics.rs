@@ -13,7 +13,7 @@ use prometheus_client::registry::Registry;
 /// Labels of the request counter.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RequestLabels {
-    /// The matched route template, e.g. `/v1/routes/{id}`.
+    /// The matched route template, e.g. `/v1/routes/{id}`; `unmatched` for unknown paths.
     pub route: String,
     pub method: String,
     pub status: String,
@@ -42,6 +42,12 @@ pub struct Metrics {
     /// Solves running on a worker now.
     pub solves_in_flight: Gauge,
     pub rejected_overload: Counter,
+    /// Plan-log entries committed to the store.
+    pub plan_log_written: Counter,
+    /// Plan-log entries lost (queue full or a failed batch).
+    pub plan_log_dropped: Counter,
+    /// Trip reports stored (duplicates not counted).
+    pub trip_reports: Counter,
 }
 
 impl Default for Metrics {
@@ -71,6 +77,9 @@ impl Metrics {
             queue_depth: Gauge::default(),
             solves_in_flight: Gauge::default(),
             rejected_overload: Counter::default(),
+            plan_log_written: Counter::default(),
+            plan_log_dropped: Counter::default(),
+            trip_reports: Counter::default(),
             registry: Registry::default(),
         };
         registry.register(
@@ -133,6 +142,21 @@ impl Metrics {
             "rejected_overload",
             "Plans answered 503 because the solve queue was full",
             m.rejected_overload.clone(),
+        );
+        registry.register(
+            "plan_log_written",
+            "Plan-log entries committed to the store",
+            m.plan_log_written.clone(),
+        );
+        registry.register(
+            "plan_log_dropped",
+            "Plan-log entries lost: queue full or a failed batch (the log is best effort)",
+            m.plan_log_dropped.clone(),
+        );
+        registry.register(
+            "trip_reports",
+            "Trip reports stored (re-sent duplicates not counted)",
+            m.trip_reports.clone(),
         );
         Self { registry, ..m }
     }

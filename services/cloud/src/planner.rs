@@ -29,12 +29,15 @@ use crate::cache::{TableCache, TableKey};
 use crate::config::Config;
 use crate::error::ApiError;
 use crate::metrics::Metrics;
+use crate::vehicles::VehicleType;
 
 /// A plan request after validation, owning what the pool job needs.
 #[derive(Debug, Clone)]
 pub struct PlanJob {
     pub bus_id: String,
     pub route: Arc<Route>,
+    /// The bus's vehicle type, with the pipeline that plans for it.
+    pub vehicle: Arc<VehicleType>,
     /// Whole seconds into the trip: the first step planned.
     pub start_step: usize,
     pub state: BusState,
@@ -80,6 +83,8 @@ impl Buckets {
         let key = TableKey {
             route_id: job.route.id.clone(),
             route_version: job.route.version,
+            vehicle_type: job.vehicle.name.clone(),
+            vehicle_type_version: job.vehicle.version,
             plf_bucket: plf_b,
             soh_bucket: soh_b,
             soc_bat_bucket: bat_b,
@@ -115,7 +120,8 @@ pub type SolveHook = Arc<dyn Fn() + Send + Sync>;
 
 /// Plans, on a rayon pool, with a bounded queue and the shared-table cache.
 pub struct Planner {
-    pipeline: Arc<ems_plan::Planner>,
+    /// The planner settings every vehicle type's pipeline shares.
+    settings: ems_plan::PlannerConfig,
     buckets: Buckets,
     queue_bound: usize,
     pool: Arc<rayon::ThreadPool>,
@@ -129,20 +135,17 @@ pub struct Planner {
 }
 
 impl Planner {
-    /// Builds the planner and its worker pool from a validated config.
-    pub fn new(
-        config: &Config,
-        model: hess_model::BusModel,
-        metrics: Arc<Metrics>,
-    ) -> anyhow::Result<Self> {
+    /// Builds the planner and its worker pool from a validated config. The bus model comes
+    /// with each job (its vehicle type's pipeline).
+    pub fn new(config: &Config, metrics: Arc<Metrics>) -> anyhow::Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.worker_threads())
             .thread_name(|i| format!("ems-dp-{i}"))
             .build()?;
-        let pipeline = ems_plan::Planner::new(model, config.planner_config())
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let settings = config.planner_config();
+        settings.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(Self {
-            pipeline: Arc::new(pipeline),
+            settings,
             buckets: Buckets {
                 plf: config.plf_bucket,
                 soh: config.soh_bucket,
@@ -169,12 +172,15 @@ impl Planner {
 
     /// The SOC_sc range a roll-out accepts (the DP grid).
     pub fn soc_sc_range(&self) -> (f64, f64) {
-        self.pipeline.soc_sc_range()
+        (
+            self.settings.dp.grid.soc_sc_min,
+            self.settings.dp.grid.soc_sc_max,
+        )
     }
 
-    /// The pipeline's settings.
+    /// The planning mode.
     pub fn mode(&self) -> PlanningMode {
-        self.pipeline.config().mode
+        self.settings.mode
     }
 
     /// The shared-table cache.
@@ -232,7 +238,7 @@ impl Planner {
                     .acquire()
                     .await
                     .map_err(|_| ApiError::internal("roll-out gate closed"))?;
-                let (pipeline, job2) = (self.pipeline.clone(), job.clone());
+                let (pipeline, job2) = (job.vehicle.pipeline.clone(), job.clone());
                 let planned = tokio::task::spawn_blocking(move || {
                     pipeline.plan(&input(&job2, previous_rule), TableSource::Table(&table))
                 })
@@ -242,7 +248,7 @@ impl Planner {
                 (planned, lookup.reused())
             }
             PlanningMode::Receding => {
-                let (pipeline, job2) = (self.pipeline.clone(), job.clone());
+                let (pipeline, job2) = (job.vehicle.pipeline.clone(), job.clone());
                 let planned = self
                     .on_pool(move || {
                         pipeline.plan(&input(&job2, previous_rule), TableSource::Receding)
@@ -263,9 +269,9 @@ impl Planner {
         let (lo, hi) = self.soc_sc_range();
         let (key, condition) = self.buckets.key(job, (lo, hi));
         let (this, route) = (self.clone(), job.route.clone());
+        let pipeline = job.vehicle.pipeline.clone();
         self.cache
             .get_or_solve(key, move || async move {
-                let pipeline = this.pipeline.clone();
                 this.on_pool(move || pipeline.solve_full_trip(&route, condition))
                     .await
             })
@@ -294,7 +300,7 @@ impl Planner {
     fn respond(&self, job: &PlanJob, planned: &Planned, table_reused: bool) -> PlanResponse {
         let now: chrono::DateTime<chrono::Utc> = std::time::SystemTime::now().into();
         planned.response(
-            &self.pipeline,
+            &job.vehicle.pipeline,
             PlanMeta {
                 plan_id: format!(
                     "{}-{}-{}",
@@ -307,6 +313,7 @@ impl Planner {
                 plf_model: job.plf_model.clone(),
                 plf_source: job.plf_source,
                 table_reused,
+                model_version: job.model_version,
             },
         )
     }

@@ -7,9 +7,13 @@
 //! `plf::synth::day_type` and the weather from the same month and day of the
 //! latest covered year — a climatological stand-in for a forecast. An hour
 //! outside the model's service hours is predicted at the nearest service hour.
+//!
+//! Models are versioned by the store (`ems_store`): [`TrainingPlan`] names and trains the
+//! model the configuration asks for, with a hold-out validation, and the service registers
+//! it (an identical model keeps its version across restarts).
 
+use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::Context;
 use chrono::{Datelike, NaiveDate, NaiveDateTime, Timelike};
@@ -45,20 +49,40 @@ impl PlfPredictor for ConstantPlf {
     }
 }
 
-static NEXT_VERSION: AtomicU64 = AtomicU64::new(1);
-
 /// The plf-crate predictor with the dataset that supplies day conditions.
 pub struct PlfModel {
     predictor: plf::Predictor,
-    data: plf::Dataset,
+    data: std::sync::Arc<plf::Dataset>,
     name: String,
     version: u64,
 }
 
-impl PlfModel {
-    /// Loads a saved predictor (`config.model`) or trains `config.plf_kind` on
-    /// the data directory (or the synthetic history). Slow for GBDT and NN:
-    /// run it off the async runtime.
+/// The model the configuration asks for, before training: its data and its name (the store
+/// recognises a model it already holds by that name).
+pub struct TrainingPlan {
+    pub data: plf::Dataset,
+    /// `line L Kind trained on SOURCE to DATE`.
+    pub name: String,
+    pub kind: plf::ModelKind,
+    pub first: NaiveDate,
+    pub last: NaiveDate,
+}
+
+/// Days at the end of the history held out to validate a model trained at start.
+pub const HOLDOUT_DAYS: i64 = 7;
+
+fn kind_name(model: &plf::AnyModel) -> &'static str {
+    match model {
+        plf::AnyModel::Average(_) => "average",
+        plf::AnyModel::Tree(_) => "tree",
+        plf::AnyModel::Gbdt(_) => "gbdt",
+        plf::AnyModel::Nn(_) => "nn",
+    }
+}
+
+impl TrainingPlan {
+    /// Loads the data directory (or the synthetic history) and names the model that
+    /// `config.plf_kind` trained on all of it would be.
     pub fn from_config(config: &Config) -> anyhow::Result<Self> {
         let data = match &config.data_dir {
             Some(dir) => {
@@ -66,38 +90,128 @@ impl PlfModel {
             }
             None => plf::synthetic_dataset(),
         };
-        let (predictor, how) = match &config.model {
-            Some(path) => (Self::load(path)?, format!("loaded from {}", path.display())),
-            None => {
-                let (_, last) = data
-                    .boardings()
-                    .date_span()
-                    .context("the dataset has no boardings")?;
-                let kind = config.plf_kind.to_plf();
-                let p = plf::Predictor::train(
-                    &data,
-                    last,
-                    kind,
-                    &plf::ModelParams::default(),
-                    &plf::CleaningParams::default(),
-                )
-                .map_err(|e| anyhow::anyhow!("training the PLF model: {e}"))?;
-                (
-                    p,
-                    format!("{:?} trained on {} to {last}", kind, data.source),
-                )
-            }
-        };
-        let name = format!("line {} {how}", predictor.line);
+        let (first, last) = data
+            .boardings()
+            .date_span()
+            .context("the dataset has no boardings")?;
+        let kind = config.plf_kind.to_plf();
+        let name = format!(
+            "line {} {kind:?} trained on {} to {last}",
+            data.line, data.source
+        );
         Ok(Self {
-            predictor,
             data,
             name,
-            version: NEXT_VERSION.fetch_add(1, Ordering::Relaxed),
+            kind,
+            first,
+            last,
         })
     }
 
-    fn load(path: &Path) -> anyhow::Result<plf::Predictor> {
+    /// Trains the model on every day, and validates the same learner trained without the
+    /// last [`HOLDOUT_DAYS`] days on those days (`holdout_rmse_pp`, PLF percentage points).
+    /// Slow for GBDT and NN: run it off the async runtime.
+    pub fn train(&self) -> anyhow::Result<(plf::Predictor, BTreeMap<String, f64>)> {
+        let train = |to: NaiveDate| {
+            plf::Predictor::train(
+                &self.data,
+                to,
+                self.kind,
+                &plf::ModelParams::default(),
+                &plf::CleaningParams::default(),
+            )
+            .map_err(|e| anyhow::anyhow!("training the PLF model: {e}"))
+        };
+        let predictor = train(self.last)?;
+        let mut metrics = BTreeMap::new();
+        let cut = self.last - chrono::Duration::days(HOLDOUT_DAYS);
+        if cut > self.first {
+            let holdout = train(cut)?;
+            let (mut truth, mut predicted) = (Vec::new(), Vec::new());
+            for date in self
+                .data
+                .boardings()
+                .dates()
+                .into_iter()
+                .filter(|d| *d > cut)
+            {
+                for hour in 0..24u8 {
+                    let Some(count) = self.data.boardings().get(date, hour) else {
+                        continue;
+                    };
+                    if let Ok(p) = holdout.predict_in(&self.data, date, hour) {
+                        truth.push(holdout.scale.to_plf(count));
+                        predicted.push(p);
+                    }
+                }
+            }
+            if !truth.is_empty() {
+                metrics.insert(
+                    "holdout_rmse_pp".to_owned(),
+                    plf::eval::rmse_pp(&truth, &predicted),
+                );
+                metrics.insert("holdout_hours".to_owned(), truth.len() as f64);
+            }
+        }
+        metrics.insert("train_rows".to_owned(), predictor.train_rows as f64);
+        Ok((predictor, metrics))
+    }
+
+    /// The store's record of `predictor`, trained by this plan.
+    pub fn new_model(
+        &self,
+        predictor: &plf::Predictor,
+        metrics: &BTreeMap<String, f64>,
+    ) -> ems_store::NewModel {
+        ems_store::NewModel {
+            name: self.name.clone(),
+            kind: kind_name(&predictor.model).to_owned(),
+            line: predictor.line,
+            trained_from: self.first.to_string(),
+            trained_to: predictor.trained_to.to_string(),
+            metrics: serde_json::to_value(metrics).unwrap_or_default(),
+            predictor: predictor.to_json(),
+        }
+    }
+}
+
+/// The store's record of a predictor loaded from a file or uploaded: its range and no
+/// validation figures (none were computed here).
+pub fn uploaded_model(
+    name: String,
+    predictor: &plf::Predictor,
+    first: &str,
+) -> ems_store::NewModel {
+    ems_store::NewModel {
+        name,
+        kind: kind_name(&predictor.model).to_owned(),
+        line: predictor.line,
+        trained_from: first.to_owned(),
+        trained_to: predictor.trained_to.to_string(),
+        metrics: serde_json::json!({}),
+        predictor: predictor.to_json(),
+    }
+}
+
+impl PlfModel {
+    /// A model ready to predict: `predictor` with the dataset that describes the days, named
+    /// and numbered as the store knows it.
+    pub fn new(
+        predictor: plf::Predictor,
+        data: std::sync::Arc<plf::Dataset>,
+        name: String,
+        version: u64,
+    ) -> Self {
+        Self {
+            predictor,
+            data,
+            name,
+            version,
+        }
+    }
+
+    /// Loads a saved predictor file.
+    pub fn load(path: &Path) -> anyhow::Result<plf::Predictor> {
         plf::Predictor::load(path)
             .map_err(|e| anyhow::anyhow!("loading PLF model {}: {e}", path.display()))
     }

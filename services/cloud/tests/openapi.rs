@@ -24,8 +24,15 @@ fn the_document_names_every_endpoint() {
     for p in [
         "/v1/plan",
         "/v1/predict",
+        "/v1/trips",
+        "/v1/plans",
         "/v1/routes",
         "/v1/routes/{id}",
+        "/v1/routes/{id}/versions",
+        "/v1/vehicle-types",
+        "/v1/vehicle-types/{name}",
+        "/v1/models",
+        "/v1/models/{version}/activate",
         "/healthz",
         "/readyz",
         "/metrics",
@@ -33,4 +40,30 @@ fn the_document_names_every_endpoint() {
         assert!(doc["paths"].get(p).is_some(), "{p} missing");
     }
     assert!(doc["components"]["schemas"].get("PlanResponse").is_some());
+    let plan = &doc["components"]["schemas"]["PlanResponse"]["properties"];
+    assert!(plan.get("route_version").is_some() && plan.get("model_version").is_some());
+}
+
+#[test]
+fn the_document_declares_the_bearer_scheme_and_which_paths_need_it() {
+    let doc: serde_json::Value = serde_json::from_str(&ems_cloud::openapi_json()).unwrap();
+    let scheme = &doc["components"]["securitySchemes"]["bearer"];
+    assert_eq!(
+        (scheme["type"].as_str(), scheme["scheme"].as_str()),
+        (Some("http"), Some("bearer")),
+        "{scheme}"
+    );
+    for (path, ops) in doc["paths"].as_object().unwrap() {
+        for (method, op) in ops.as_object().unwrap() {
+            let secured = op["security"]
+                .as_array()
+                .is_some_and(|s| s.iter().any(|r| r.get("bearer").is_some()));
+            let open = matches!(path.as_str(), "/healthz" | "/readyz");
+            assert_eq!(
+                secured, !open,
+                "{method} {path}: security {}",
+                op["security"]
+            );
+        }
+    }
 }

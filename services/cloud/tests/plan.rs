@@ -450,9 +450,11 @@ async fn predict_answers_one_plf_per_time() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_gbdt_trained_at_start_makes_the_service_ready() {
+    let db = ems_store::scratch::ScratchDatabase::sqlite();
     let mut config = small_config();
     config.plf_kind = ems_cloud::PlfKind::Gbdt;
-    let state = ems_cloud::AppState::new(config).unwrap();
+    config.database_url = db.url.clone();
+    let state = ems_cloud::AppState::new(config).await.unwrap();
     state.train_predictor().await.unwrap();
     let p = state.predictor().unwrap();
     let at = chrono::NaiveDate::from_ymd_opt(2014, 11, 3)

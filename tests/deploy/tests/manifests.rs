@@ -160,12 +160,145 @@ fn cloud_dockerfile_matches_the_code() {
         "runs as non-root"
     );
     let known = cloud_env_vars();
-    for l in text.lines().filter(|l| l.trim_start().starts_with("ENV ")) {
-        let name = l.trim_start()[4..].split('=').next().unwrap().trim();
+    let env = dockerfile_env(&text);
+    assert!(!env.is_empty());
+    for (name, _) in &env {
         assert!(
             known.contains(name),
             "Dockerfile sets {name}, which ems-cloud does not read"
         );
+    }
+    // The embedded store lives in a volume the non-root user can write.
+    let url = env
+        .iter()
+        .find(|(k, _)| k == "EMS_DATABASE_URL")
+        .map(|(_, v)| v.clone())
+        .expect("Dockerfile.cloud sets EMS_DATABASE_URL");
+    let dir = url
+        .strip_prefix("sqlite://")
+        .and_then(|p| p.rsplit_once('/'))
+        .map(|(d, _)| d.to_owned())
+        .expect("a sqlite:// URL with a directory");
+    assert!(
+        text.contains(&format!("VOLUME {dir}")),
+        "the store's directory {dir} must be a VOLUME"
+    );
+    assert!(
+        text.contains(&format!("chown 10001 {dir}")),
+        "the store's directory {dir} must belong to the runtime user"
+    );
+}
+
+/// Variables that hold secrets: never a literal value in a manifest.
+const SECRET_VARS: &[&str] = &[
+    "EMS_FLEET_TOKENS",
+    "EMS_ADMIN_TOKENS",
+    "EMS_VIEWER_TOKENS",
+    "EMS_TOKEN",
+    "EMS_DATABASE_URL",
+];
+
+/// Each secret variable of `container` comes from a key of a Secret in `docs`.
+fn assert_secrets_from_secret(
+    docs: &[(PathBuf, serde_yaml::Value)],
+    container: &serde_yaml::Value,
+    what: &str,
+) -> BTreeSet<String> {
+    let mut seen = BTreeSet::new();
+    for e in container["env"].as_sequence().unwrap() {
+        let name = e["name"].as_str().unwrap();
+        if !SECRET_VARS.contains(&name) {
+            continue;
+        }
+        assert!(
+            e.get("value").is_none(),
+            "{what} sets {name} as a literal: it must come from a Secret"
+        );
+        let r = &e["valueFrom"]["secretKeyRef"];
+        let (secret, key) = (r["name"].as_str().unwrap(), r["key"].as_str().unwrap());
+        let s = find(docs, "Secret", secret);
+        assert!(
+            s["stringData"].get(key).is_some() || s["data"].get(key).is_some(),
+            "{what}: Secret {secret} has no key {key} for {name}"
+        );
+        seen.insert(name.to_owned());
+    }
+    seen
+}
+
+#[test]
+fn tokens_and_the_database_url_come_from_a_secret() {
+    let docs = documents();
+    let dep = find(&docs, "Deployment", "ems-cloud");
+    let c = &dep["spec"]["template"]["spec"]["containers"][0];
+    let seen = assert_secrets_from_secret(&docs, c, "the ems-cloud Deployment");
+    // Bound to every interface, the service starts only with tokens configured.
+    assert!(
+        seen.contains("EMS_FLEET_TOKENS") && seen.contains("EMS_ADMIN_TOKENS"),
+        "the Deployment must configure fleet and admin tokens, found {seen:?}"
+    );
+    assert!(
+        seen.contains("EMS_DATABASE_URL"),
+        "replicas share a database"
+    );
+    let job = find(&docs, "Job", "ems-fleet");
+    let jc = &job["spec"]["template"]["spec"]["containers"][0];
+    let seen = assert_secrets_from_secret(&docs, jc, "the fleet Job");
+    assert!(seen.contains("EMS_TOKEN"), "the fleet sends a token");
+    let known = fleet_env_vars();
+    assert!(known.contains("EMS_TOKEN") && known.contains("EMS_TOKEN_FILE"));
+    let cloud = cloud_env_vars();
+    for v in [
+        "EMS_FLEET_TOKENS",
+        "EMS_ADMIN_TOKENS",
+        "EMS_VIEWER_TOKENS",
+        "EMS_FLEET_TOKEN_FILE",
+        "EMS_ADMIN_TOKEN_FILE",
+        "EMS_VIEWER_TOKEN_FILE",
+        "EMS_DATABASE_URL",
+    ] {
+        assert!(cloud.contains(v), "ems-cloud no longer reads {v}");
+    }
+}
+
+#[test]
+fn compose_passes_tokens_as_secrets() {
+    let text = std::fs::read_to_string(deploy_dir().join("compose.yaml")).unwrap();
+    let doc: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    let declared = doc["secrets"].as_mapping().expect("top-level secrets");
+    for (service, vars) in [
+        (
+            "ems-cloud",
+            &["EMS_FLEET_TOKEN_FILE", "EMS_ADMIN_TOKEN_FILE"][..],
+        ),
+        ("fleet", &["EMS_TOKEN_FILE"][..]),
+    ] {
+        let svc = &doc["services"][service];
+        let granted: Vec<&str> = svc["secrets"]
+            .as_sequence()
+            .unwrap_or_else(|| panic!("{service} is granted no secrets"))
+            .iter()
+            .filter_map(|s| s.as_str())
+            .collect();
+        for var in vars {
+            let path = svc["environment"][*var]
+                .as_str()
+                .unwrap_or_else(|| panic!("{service} sets no {var}"));
+            let name = path
+                .strip_prefix("/run/secrets/")
+                .unwrap_or_else(|| panic!("{service} {var} = {path}: not a compose secret"));
+            assert!(granted.contains(&name), "{service} is not granted {name}");
+            assert!(
+                declared.contains_key(serde_yaml::Value::from(name)),
+                "secret {name} is not declared"
+            );
+        }
+        for secret in SECRET_VARS {
+            assert!(
+                svc["environment"].get(*secret).is_none() || *secret == "EMS_DATABASE_URL",
+                "{service} sets {secret} as a plain value"
+            );
+        }
     }
 }
 

@@ -9,7 +9,9 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
+use ems_cloud::routes::RouteSource;
 use ems_cloud::{AppState, Config, ConstantPlf};
+use ems_store::scratch::ScratchDatabase;
 use hess_model::{DriveCycle, SyntheticCycleParams};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
@@ -38,10 +40,12 @@ pub fn short_route(seed: u64, duration_s: f64) -> DriveCycle {
     .expect("valid synthetic route parameters")
 }
 
-/// A running in-process cloud.
+/// A running in-process cloud, on a store of its own (a SQLite file in a temporary
+/// directory) that outlives restarts.
 pub struct TestCloud {
     pub addr: SocketAddr,
     pub config: Config,
+    _db: ScratchDatabase,
     routes: Vec<(String, DriveCycle)>,
     state: Option<Arc<AppState>>,
     shutdown: Option<oneshot::Sender<()>>,
@@ -50,10 +54,16 @@ pub struct TestCloud {
 
 impl TestCloud {
     /// Starts `config` on an ephemeral loopback port with `routes` added.
-    pub async fn start(config: Config, routes: Vec<(String, DriveCycle)>) -> anyhow::Result<Self> {
+    pub async fn start(
+        mut config: Config,
+        routes: Vec<(String, DriveCycle)>,
+    ) -> anyhow::Result<Self> {
+        let db = ScratchDatabase::sqlite();
+        config.database_url = db.url.clone();
         let mut cloud = Self {
             addr: config.bind,
             config,
+            _db: db,
             routes,
             state: None,
             shutdown: None,
@@ -64,13 +74,17 @@ impl TestCloud {
     }
 
     async fn listen(&mut self, addr: SocketAddr) -> anyhow::Result<()> {
-        let state = AppState::new(self.config.clone())?;
+        let state = AppState::new(self.config.clone()).await?;
         state.set_predictor(Arc::new(ConstantPlf {
             plf: PREDICTED_PLF,
             name: format!("constant {PREDICTED_PLF}"),
         }));
         for (id, cycle) in &self.routes {
-            state.routes.put(id, cycle.clone());
+            state
+                .routes
+                .put(id, cycle.clone(), RouteSource::Api)
+                .await
+                .map_err(|e| anyhow::anyhow!("storing route {id}: {e}"))?;
         }
         let listener = tokio::net::TcpListener::bind(addr).await?;
         self.addr = listener.local_addr()?;
@@ -106,7 +120,7 @@ impl TestCloud {
         Ok(())
     }
 
-    /// A fresh service (empty caches, as after a process restart) on the same port.
+    /// A fresh service (empty caches, as after a process restart) on the same port and store.
     pub async fn restart(&mut self) -> anyhow::Result<()> {
         self.stop().await?;
         let addr = self.addr;

@@ -6,6 +6,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 
 use ems_cloud::{AppState, Config, ConstantPlf};
+use ems_store::scratch::ScratchDatabase;
 use serde_json::{json, Value};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
@@ -17,6 +18,8 @@ pub struct TestServer {
     pub state: Arc<AppState>,
     shutdown: Option<oneshot::Sender<()>>,
     pub handle: Option<JoinHandle<anyhow::Result<()>>>,
+    /// The store's database (a SQLite file in a temporary directory unless the config names one).
+    pub db: Option<ScratchDatabase>,
 }
 
 /// A small DP grid so that a full-trip solve takes milliseconds.
@@ -36,9 +39,15 @@ impl TestServer {
         Self::start_with(config, true).await
     }
 
-    /// Starts `config`; with `ready` false no PLF model is installed.
-    pub async fn start_with(config: Config, ready: bool) -> Self {
-        let state = AppState::new(config).expect("valid test config");
+    /// Starts `config`; with `ready` false no PLF model is installed. Unless the config names
+    /// a database, the store is a fresh SQLite file.
+    pub async fn start_with(mut config: Config, ready: bool) -> Self {
+        let db = (config.database_url == ems_store::DEFAULT_DATABASE_URL).then(|| {
+            let db = ScratchDatabase::sqlite();
+            config.database_url = db.url.clone();
+            db
+        });
+        let state = AppState::new(config).await.expect("valid test config");
         if ready {
             state.set_predictor(Arc::new(ConstantPlf {
                 plf: 0.5,
@@ -61,6 +70,7 @@ impl TestServer {
             state,
             shutdown: Some(tx),
             handle: Some(handle),
+            db,
         }
     }
 
