@@ -32,7 +32,7 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutLayer};
-use tower_http::trace::TraceLayer;
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 use crate::api;
 use crate::auth::{self, Access, AuthMode};
@@ -271,13 +271,19 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .layer(middleware::from_fn(json_errors))
         .layer(CatchPanicLayer::custom(panic_answer))
         .layer(PropagateRequestIdLayer::x_request_id())
-        .layer(TraceLayer::new_for_http().make_span_with(request_span))
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(request_span)
+                // One line per answer (status, latency) inside the span with the request id.
+                .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
+        )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
         .layer(middleware::from_fn_with_state(state.metrics.clone(), track))
         .with_state(state)
 }
 
-/// Background upkeep while serving: pick up routes other replicas wrote, prune telemetry.
+/// Background upkeep while serving: pick up routes and vehicle types other replicas wrote,
+/// prune telemetry.
 async fn maintain(state: Arc<AppState>) {
     let mut refresh = tokio::time::interval(ROUTE_REFRESH);
     let mut prune = tokio::time::interval(PRUNE_EVERY);
@@ -293,6 +299,15 @@ async fn maintain(state: Arc<AppState>) {
                         }
                     }
                     Err(e) => tracing::warn!(error = %e, "refreshing routes from the store"),
+                }
+                // A new version of a type has a new cache key: no table needs dropping.
+                match state.vehicles.refresh().await {
+                    Ok(changed) => {
+                        for name in changed {
+                            tracing::info!(vehicle_type = %name, "vehicle type changed in the store");
+                        }
+                    }
+                    Err(e) => tracing::warn!(error = %e, "refreshing vehicle types from the store"),
                 }
             }
             _ = prune.tick() => {

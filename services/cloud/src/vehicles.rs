@@ -115,6 +115,31 @@ impl VehicleCatalog {
         Ok((self.get(name).unwrap_or(t), written))
     }
 
+    /// Loads every type whose newest stored version is newer than the one held (written by
+    /// another replica). Returns the names that changed.
+    pub async fn refresh(&self) -> Result<Vec<String>, StoreError> {
+        let mut changed = Vec::new();
+        for stored in self.store.latest_vehicle_types().await? {
+            if self
+                .get(&stored.name)
+                .is_some_and(|held| held.version >= stored.version)
+            {
+                continue;
+            }
+            let name = stored.name.clone();
+            match self.build(stored) {
+                Ok(t) => {
+                    self.install(t);
+                    changed.push(name);
+                }
+                Err(e) => {
+                    tracing::error!(vehicle_type = %name, error = %e, "stored vehicle type skipped")
+                }
+            }
+        }
+        Ok(changed)
+    }
+
     /// A vehicle type by name.
     pub fn get(&self, name: &str) -> Option<Arc<VehicleType>> {
         self.types

@@ -106,6 +106,11 @@ impl TestCloud {
         format!("http://{}", self.addr)
     }
 
+    /// The running service's state (its store, metrics, catalogues); `None` when stopped.
+    pub fn state(&self) -> Option<Arc<AppState>> {
+        self.state.clone()
+    }
+
     /// Graceful stop (in-flight plans finish); waits at most 10 s for it.
     pub async fn stop(&mut self) -> anyhow::Result<()> {
         if let Some(tx) = self.shutdown.take() {

@@ -1,17 +1,23 @@
-//! A small fleet against the cloud: every request answered, no errors, and the
-//! JSON report has the documented shape.
+//! A small fleet against the cloud, authenticated with a fleet token: every request
+//! answered, no errors, every trip reported to the cloud and stored once, and the JSON report
+//! has the documented shape.
 
-use ems_bus::{run_fleet, FleetConfig};
+use ems_bus::{run_fleet, FleetConfig, ReportTally, Token};
 use ems_e2e::{short_route, small_config, TestCloud};
+
+const FLEET_TOKEN: &str = "small-fleet-token";
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_small_fleet_runs_without_errors() {
-    let mut cloud = TestCloud::start(
-        small_config(),
-        vec![("short-9".into(), short_route(9, 400.0))],
-    )
-    .await
-    .unwrap();
+    let mut tokens = ems_cloud::Tokens::default();
+    tokens.add(ems_cloud::Role::Fleet, FLEET_TOKEN);
+    let config = ems_cloud::Config {
+        tokens,
+        ..small_config()
+    };
+    let mut cloud = TestCloud::start(config, vec![("short-9".into(), short_route(9, 400.0))])
+        .await
+        .unwrap();
     let cfg = FleetConfig {
         server: cloud.url(),
         buses: 6,
@@ -19,10 +25,39 @@ async fn a_small_fleet_runs_without_errors() {
         time_scale: 100.0,
         duration_s: 180.0,
         progress: false,
+        token: Token::new(FLEET_TOKEN),
         ..FleetConfig::default()
     };
     let report = run_fleet(cfg).await.unwrap();
+    let stored = cloud
+        .state()
+        .unwrap()
+        .store
+        .trips(&ems_store::TripQuery {
+            bus_id: None,
+            since_ms: None,
+            limit: 1000,
+        })
+        .await
+        .unwrap();
     cloud.stop().await.unwrap();
+
+    // Every trip's report reached the cloud, once.
+    let n = report.trips.len() as u64;
+    assert!(n >= 6, "{report}");
+    assert_eq!(
+        report.trip_reports,
+        ReportTally {
+            sent: n,
+            failed: 0,
+            unsent: 0
+        }
+    );
+    assert_eq!(stored.len() as u64, n);
+    let mut ids: Vec<_> = stored.iter().map(|t| (&t.bus_id, &t.trip_id)).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len() as u64, n, "one report per (bus, trip)");
 
     assert_eq!(report.errors.total(), 0, "{:?}", report.errors);
     assert_eq!(report.buses, 6);
@@ -55,8 +90,9 @@ async fn a_small_fleet_runs_without_errors() {
         "cost_usd_mean",
         "soc_sc_min",
         "soc_sc_max",
+        "trip_reports",
     ] {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
-    assert_eq!(json.as_object().unwrap().len(), 10);
+    assert_eq!(json.as_object().unwrap().len(), 11);
 }
