@@ -139,3 +139,147 @@ async fn send(client: &CloudClient, policy: &RetryPolicy, seed: u64, report: &Tr
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    fn report(trip: &str) -> TripReport {
+        TripReport {
+            bus_id: "bus-1".into(),
+            trip_id: trip.into(),
+            route_id: "r".into(),
+            trip_start: "2014-11-03T08:00:00+08:00".into(),
+            from_s: 0.0,
+            to_s: 100.0,
+            cost: ems_api::StageCost {
+                aging_usd: 1.0,
+                electric_usd: 0.5,
+                penalty_usd: 0.0,
+            },
+            settled_usd: 1.5,
+            fallback_s: 0.0,
+            rejected_plans: Default::default(),
+            plans_installed: 2,
+            observed_plf: Some(0.4),
+        }
+    }
+
+    /// A cloud stand-in: answers each request on its own connection with the next status of
+    /// `statuses` (then 201), recording the `Authorization` header it saw.
+    async fn fake_cloud(statuses: Vec<u16>) -> (String, Arc<std::sync::Mutex<Vec<String>>>) {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}", listener.local_addr().unwrap());
+        let seen = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let log = seen.clone();
+        tokio::spawn(async move {
+            let mut statuses = statuses.into_iter();
+            loop {
+                let Ok((mut s, _)) = listener.accept().await else {
+                    return;
+                };
+                let mut buf = vec![0u8; 64 * 1024];
+                let mut n = 0;
+                // Headers and the (small) body: read until the body's length has arrived.
+                while let Ok(k) = s.read(&mut buf[n..]).await {
+                    n += k;
+                    let text = String::from_utf8_lossy(&buf[..n]).to_string();
+                    if let Some((head, body)) = text.split_once("\r\n\r\n") {
+                        let len = head
+                            .lines()
+                            .find_map(|l| {
+                                l.to_ascii_lowercase()
+                                    .strip_prefix("content-length:")
+                                    .map(|v| v.trim().parse::<usize>().unwrap_or(0))
+                            })
+                            .unwrap_or(0);
+                        if body.len() >= len {
+                            let auth = head
+                                .lines()
+                                .find(|l| l.to_ascii_lowercase().starts_with("authorization:"))
+                                .unwrap_or("")
+                                .to_owned();
+                            log.lock().unwrap().push(auth);
+                            break;
+                        }
+                    }
+                    if k == 0 {
+                        break;
+                    }
+                }
+                let status = statuses.next().unwrap_or(201);
+                let body = if status == 201 {
+                    r#"{"bus_id":"bus-1","trip_id":"t","created":true}"#.to_owned()
+                } else {
+                    r#"{"error":{"code":"x","message":"x","field":null}}"#.to_owned()
+                };
+                let answer = format!(
+                    "HTTP/1.1 {status} X\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                    body.len()
+                );
+                let _ = s.write_all(answer.as_bytes()).await;
+            }
+        });
+        (url, seen)
+    }
+
+    fn quick() -> RetryPolicy {
+        RetryPolicy {
+            max_attempts: 4,
+            base_delay_ms: 1,
+            max_delay_ms: 5,
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_report_is_retried_after_server_errors_and_sent_with_the_token() {
+        let (url, seen) = fake_cloud(vec![503, 500]).await;
+        let client = CloudClient::new(&url, Duration::from_secs(10))
+            .unwrap()
+            .with_token(crate::client::Token::new("secret-t"));
+        let reporter = TripReporter::start(client, quick(), 7);
+        reporter.submit(report("t-1"));
+        let tally = reporter.finish(Duration::from_secs(60)).await;
+        assert_eq!(
+            tally,
+            ReportTally {
+                sent: 1,
+                failed: 0,
+                unsent: 0
+            }
+        );
+        let seen = seen.lock().unwrap();
+        assert_eq!(seen.len(), 3, "two failures, then stored: {seen:?}");
+        assert!(seen
+            .iter()
+            .all(|h| h.eq_ignore_ascii_case("authorization: Bearer secret-t")));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_refused_report_is_not_retried_and_a_dead_cloud_leaves_it_failed() {
+        let (url, seen) = fake_cloud(vec![422]).await;
+        let client = CloudClient::new(&url, Duration::from_secs(10)).unwrap();
+        let reporter = TripReporter::start(client, quick(), 7);
+        reporter.submit(report("t-1"));
+        let tally = reporter.finish(Duration::from_secs(60)).await;
+        assert_eq!((tally.sent, tally.failed), (0, 1));
+        assert_eq!(seen.lock().unwrap().len(), 1, "a 4xx is final");
+
+        // Nothing listens: every attempt fails to connect, then the report counts as failed.
+        let port = {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+            l.local_addr().unwrap().port()
+        };
+        let client =
+            CloudClient::new(&format!("http://127.0.0.1:{port}"), Duration::from_secs(5)).unwrap();
+        let reporter = TripReporter::start(client, quick(), 7);
+        // Submitting never waits, whatever the cloud does.
+        for i in 0..100 {
+            reporter.submit(report(&format!("t-{i}")));
+        }
+        let tally = reporter.finish(Duration::from_secs(60)).await;
+        assert_eq!(tally.sent, 0);
+        assert_eq!(tally.failed + tally.unsent, 100);
+    }
+}
