@@ -66,7 +66,12 @@ fn plan(i: u32, bus: &str, at_ms: i64) -> PlanLogEntry {
         plf_source: "predicted".into(),
         rule_slope: i.is_multiple_of(2).then_some(0.9),
         rule_intercept_w: i.is_multiple_of(2).then_some(-20_000.0),
-        rule_source: if i.is_multiple_of(2) { "fitted" } else { "unavailable" }.into(),
+        rule_source: if i.is_multiple_of(2) {
+            "fitted"
+        } else {
+            "unavailable"
+        }
+        .into(),
         expected_cost_usd: 1.25,
         latency_ms: 1.5,
     }

@@ -32,7 +32,7 @@ use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutLayer};
-use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 
 use crate::api;
 use crate::auth::{self, Access, AuthMode};
@@ -275,7 +275,10 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
             TraceLayer::new_for_http()
                 .make_span_with(request_span)
                 // One line per answer (status, latency) inside the span with the request id.
-                .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
+                .on_response(DefaultOnResponse::new().level(tracing::Level::INFO))
+                // A 5xx (a full queue, /readyz while starting) is the client's to retry: a
+                // warning; real faults (a panic, a store failure) log their own error.
+                .on_failure(DefaultOnFailure::new().level(tracing::Level::WARN)),
         )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
         .layer(middleware::from_fn_with_state(state.metrics.clone(), track))

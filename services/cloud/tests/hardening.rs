@@ -176,3 +176,39 @@ async fn a_route_upload_needs_json_or_csv_and_errors_echo_little() {
     }
     srv.stop().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_and_silent_connections_are_closed_after_the_header_read_timeout() {
+    let srv = TestServer::start(Config {
+        header_read_timeout_s: 1.0,
+        ..small_config()
+    })
+    .await;
+    // A keep-alive connection that asked once and then says nothing more.
+    let mut idle = tokio::net::TcpStream::connect(srv.addr).await.unwrap();
+    idle.write_all(b"GET /healthz HTTP/1.1\r\nHost: t\r\n\r\n")
+        .await
+        .unwrap();
+    // A connection that never sends a byte.
+    let mut silent = tokio::net::TcpStream::connect(srv.addr).await.unwrap();
+    let t0 = Instant::now();
+    let mut answer = Vec::new();
+    // The first read returns the answer; the connection stays open (keep-alive) until the
+    // server closes it: read_to_end ends only then.
+    // 20 s: far beyond the 1 s configured, short of hyper's own 30 s default.
+    tokio::time::timeout(Duration::from_secs(20), idle.read_to_end(&mut answer))
+        .await
+        .expect("the idle connection is closed by the server")
+        .unwrap();
+    assert!(String::from_utf8_lossy(&answer).starts_with("HTTP/1.1 200"));
+    let mut nothing = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(20), silent.read_to_end(&mut nothing))
+        .await
+        .expect("the silent connection is closed by the server");
+
+    println!(
+        "idle connections closed after {:?} (timeout 1 s)",
+        t0.elapsed()
+    );
+    srv.stop().await.unwrap();
+}
