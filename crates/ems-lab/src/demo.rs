@@ -220,7 +220,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 ..Default::default()
             },
             progress: !args.json,
-            token: Some(token),
+            token: ems_bus::Token::new(&token),
             ..Default::default()
         };
         let report = ems_bus::fleet::run_fleet(fc).await;
