@@ -121,6 +121,8 @@ pub struct PlanMeta {
     /// Send the whole planned horizon and the SOC_sc trajectory, not only the samples the
     /// controller reads ([`ems_api::PlanRequest::full_horizon`]).
     pub full_horizon: bool,
+    /// Version of the PLF model that predicted `predicted_plf`.
+    pub model_version: u64,
 }
 
 /// The pipeline for one bus model and one configuration.
@@ -375,6 +377,7 @@ impl Planned {
             predicted_plf: meta.predicted_plf,
             plf_model: meta.plf_model,
             plf_source: meta.plf_source,
+            model_version: meta.model_version,
             p_demand_ref_w,
             p_bat_ref_w,
             p_sc_ref_w,

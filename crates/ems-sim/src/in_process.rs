@@ -91,6 +91,8 @@ impl<'a> InProcessCloud<'a> {
                 plf_source,
                 table_reused: self.shared.is_some(),
                 full_horizon: req.full_horizon,
+                // The in-process cloud has one fixed prediction, no model registry.
+                model_version: 0,
             },
         ))
     }

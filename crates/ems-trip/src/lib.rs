@@ -130,6 +130,8 @@ impl TripSpec {
             observed_plf: self.observed_plf,
             soc_sc_target: Some(self.soc_sc_target),
             full_horizon: false,
+            // The cloud's default, the paper's bus (the virtual plant is that bus).
+            vehicle_type: None,
         }
     }
 

@@ -13,7 +13,7 @@ use prometheus_client::registry::Registry;
 /// Labels of the request counter.
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RequestLabels {
-    /// The matched route template, e.g. `/v1/routes/{id}`.
+    /// The matched route template, e.g. `/v1/routes/{id}`; `unmatched` for unknown paths.
     pub route: String,
     pub method: String,
     pub status: String,
@@ -46,6 +46,12 @@ pub struct Metrics {
     pub rejected_deadline: Counter,
     /// Receding-mode solves dropped by their worker: the deadline passed while they waited.
     pub dropped_late: Counter,
+    /// Plan-log entries committed to the store.
+    pub plan_log_written: Counter,
+    /// Plan-log entries lost (queue full or a failed batch).
+    pub plan_log_dropped: Counter,
+    /// Trip reports stored (duplicates not counted).
+    pub trip_reports: Counter,
 }
 
 impl Default for Metrics {
@@ -77,6 +83,9 @@ impl Metrics {
             rejected_overload: Counter::default(),
             rejected_deadline: Counter::default(),
             dropped_late: Counter::default(),
+            plan_log_written: Counter::default(),
+            plan_log_dropped: Counter::default(),
+            trip_reports: Counter::default(),
             registry: Registry::default(),
         };
         registry.register(
@@ -149,6 +158,21 @@ impl Metrics {
             "dropped_late",
             "Receding-mode solves not run because their deadline passed in the queue",
             m.dropped_late.clone(),
+        );
+        registry.register(
+            "plan_log_written",
+            "Plan-log entries committed to the store",
+            m.plan_log_written.clone(),
+        );
+        registry.register(
+            "plan_log_dropped",
+            "Plan-log entries lost: queue full or a failed batch (the log is best effort)",
+            m.plan_log_dropped.clone(),
+        );
+        registry.register(
+            "trip_reports",
+            "Trip reports stored (re-sent duplicates not counted)",
+            m.trip_reports.clone(),
         );
         Self { registry, ..m }
     }

@@ -32,12 +32,15 @@ use crate::cache::{TableCache, TableKey};
 use crate::config::Config;
 use crate::error::ApiError;
 use crate::metrics::Metrics;
+use crate::vehicles::VehicleType;
 
 /// A plan request after validation, owning what the pool job needs.
 #[derive(Debug, Clone)]
 pub struct PlanJob {
     pub bus_id: String,
     pub route: Arc<Route>,
+    /// The bus's vehicle type, with the pipeline that plans for it.
+    pub vehicle: Arc<VehicleType>,
     /// Whole seconds into the trip: the first step planned.
     pub start_step: usize,
     pub state: BusState,
@@ -77,6 +80,8 @@ fn table_key(
     let key = TableKey {
         route_id: job.route.id.clone(),
         route_version: job.route.version,
+        vehicle_type: job.vehicle.name.clone(),
+        vehicle_type_version: job.vehicle.version,
         plf_bucket: b.plf,
         soh_bucket: b.soh,
         soc_bat_bucket: b.soc_bat,
@@ -105,7 +110,8 @@ pub type SolveHook = Arc<dyn Fn() + Send + Sync>;
 
 /// Plans, on a rayon pool, with a bounded queue and the shared-table cache.
 pub struct Planner {
-    pipeline: Arc<ems_plan::Planner>,
+    /// The planner settings every vehicle type's pipeline shares.
+    settings: ems_plan::PlannerConfig,
     buckets: TableBuckets,
     queue_bound: usize,
     pool: Arc<rayon::ThreadPool>,
@@ -120,20 +126,17 @@ pub struct Planner {
 }
 
 impl Planner {
-    /// Builds the planner and its worker pool from a validated config.
-    pub fn new(
-        config: &Config,
-        model: hess_model::BusModel,
-        metrics: Arc<Metrics>,
-    ) -> anyhow::Result<Self> {
+    /// Builds the planner and its worker pool from a validated config. The bus model comes
+    /// with each job (its vehicle type's pipeline).
+    pub fn new(config: &Config, metrics: Arc<Metrics>) -> anyhow::Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.worker_threads())
             .thread_name(|i| format!("ems-dp-{i}"))
             .build()?;
-        let pipeline = ems_plan::Planner::new(model, config.planner_config())
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let settings = config.planner_config();
+        settings.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(Self {
-            pipeline: Arc::new(pipeline),
+            settings,
             buckets: config.table_buckets(),
             queue_bound: config.queue_bound,
             pool: Arc::new(pool),
@@ -157,12 +160,15 @@ impl Planner {
 
     /// The SOC_sc range a roll-out accepts (the DP grid).
     pub fn soc_sc_range(&self) -> (f64, f64) {
-        self.pipeline.soc_sc_range()
+        (
+            self.settings.dp.grid.soc_sc_min,
+            self.settings.dp.grid.soc_sc_max,
+        )
     }
 
-    /// The pipeline's settings.
+    /// The planning mode.
     pub fn mode(&self) -> PlanningMode {
-        self.pipeline.config().mode
+        self.settings.mode
     }
 
     /// The deadline admission of the DP pool.
@@ -250,7 +256,7 @@ impl Planner {
                     .acquire()
                     .await
                     .map_err(|_| ApiError::internal("roll-out gate closed"))?;
-                let (pipeline, job2) = (self.pipeline.clone(), job.clone());
+                let (pipeline, job2) = (job.vehicle.pipeline.clone(), job.clone());
                 let planned = tokio::task::spawn_blocking(move || {
                     pipeline.plan(&input(&job2, previous_rule), TableSource::Table(&table))
                 })
@@ -260,7 +266,7 @@ impl Planner {
                 (planned, lookup.reused())
             }
             PlanningMode::Receding => {
-                let (pipeline, job2) = (self.pipeline.clone(), job.clone());
+                let (pipeline, job2) = (job.vehicle.pipeline.clone(), job.clone());
                 let planned = self
                     .on_pool(job.deadline, true, move || {
                         pipeline.plan(&input(&job2, previous_rule), TableSource::Receding)
@@ -281,9 +287,9 @@ impl Planner {
         let (lo, hi) = self.soc_sc_range();
         let (key, condition) = table_key(&self.buckets, job, (lo, hi));
         let (this, route, deadline) = (self.clone(), job.route.clone(), job.deadline);
+        let pipeline = job.vehicle.pipeline.clone();
         self.cache
             .get_or_solve(key, move || async move {
-                let pipeline = this.pipeline.clone();
                 // A shared table serves every later bus of its condition: solved even when
                 // the bus that asked first has stopped waiting.
                 this.on_pool(deadline, false, move || {
@@ -316,7 +322,7 @@ impl Planner {
     fn respond(&self, job: &PlanJob, planned: &Planned, table_reused: bool) -> PlanResponse {
         let now: chrono::DateTime<chrono::Utc> = std::time::SystemTime::now().into();
         planned.response(
-            &self.pipeline,
+            &job.vehicle.pipeline,
             PlanMeta {
                 plan_id: format!(
                     "{}-{}-{}",
@@ -330,6 +336,7 @@ impl Planner {
                 plf_source: job.plf_source,
                 table_reused,
                 full_horizon: job.full_horizon,
+                model_version: job.model_version,
             },
         )
     }

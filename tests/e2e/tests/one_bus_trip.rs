@@ -160,6 +160,7 @@ async fn a_bus_trip_over_http_is_the_simulated_trip_given_the_same_plans() {
             plf_model: first.plf_model.clone(),
             plf_source: first.plf_source,
             table_reused: first.solver.table_reused,
+            model_version: first.model_version,
             full_horizon: false,
         },
     );
