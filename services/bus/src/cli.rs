@@ -135,17 +135,8 @@ pub struct RunArgs {
     /// A real bus never waits; a load test measures real time: leave it off there.
     #[arg(long)]
     pub logical_time: bool,
-    /// Bearer token for the cloud (a fleet token); prefer the environment (a flag shows in `ps`).
-    #[arg(long, value_name = "TOKEN", env = "EMS_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
-    /// File whose first line is the bearer token (e.g. a mounted secret); instead of --token.
-    #[arg(
-        long,
-        value_name = "PATH",
-        env = "EMS_TOKEN_FILE",
-        conflicts_with = "token"
-    )]
-    pub token_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub auth: TokenArgs,
     /// Do not send the trip report to the cloud when the trip ends.
     #[arg(long)]
     pub no_trip_report: bool,
@@ -193,17 +184,8 @@ pub struct FleetArgs {
     /// (a mixed-age fleet) [default: 1,0.95,0.9].
     #[arg(long, value_name = "X,...", env = "EMS_SOH_CHOICES", value_delimiter = ',', value_parser = fraction)]
     pub soh_choices: Vec<f64>,
-    /// Bearer token for the cloud (a fleet token); prefer the environment (a flag shows in `ps`).
-    #[arg(long, value_name = "TOKEN", env = "EMS_TOKEN", hide_env_values = true)]
-    pub token: Option<String>,
-    /// File whose first line is the bearer token (e.g. a mounted secret); instead of --token.
-    #[arg(
-        long,
-        value_name = "PATH",
-        env = "EMS_TOKEN_FILE",
-        conflicts_with = "token"
-    )]
-    pub token_file: Option<PathBuf>,
+    #[command(flatten)]
+    pub auth: TokenArgs,
     /// Do not send trip reports to the cloud.
     #[arg(long)]
     pub no_trip_reports: bool,
@@ -259,7 +241,7 @@ impl FleetArgs {
             time_scale: self.time_scale,
             duration_s: self.duration,
             seed: self.seed,
-            token: read_token(self.token.as_deref(), self.token_file.as_deref())?,
+            token: self.auth.read()?,
             report_trips: !self.no_trip_reports,
             ..FleetConfig::default()
         };
@@ -273,6 +255,29 @@ impl FleetArgs {
         }
         cfg.validate()?;
         Ok(cfg)
+    }
+}
+
+/// How a bus or a fleet authenticates to the cloud.
+#[derive(Debug, Args)]
+pub struct TokenArgs {
+    /// Bearer token for the cloud (a fleet token); prefer the environment (a flag shows in `ps`).
+    #[arg(long, value_name = "TOKEN", env = "EMS_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// File whose first line is the bearer token (e.g. a mounted secret); instead of --token.
+    #[arg(
+        long,
+        value_name = "PATH",
+        env = "EMS_TOKEN_FILE",
+        conflicts_with = "token"
+    )]
+    pub token_file: Option<PathBuf>,
+}
+
+impl TokenArgs {
+    /// The bearer token of `--token` or the first line of `--token-file`.
+    fn read(&self) -> anyhow::Result<Option<Token>> {
+        read_token(self.token.as_deref(), self.token_file.as_deref())
     }
 }
 
@@ -302,10 +307,7 @@ pub async fn execute(cli: Cli) -> anyhow::Result<()> {
             let cfg = args.bus_config()?;
             let client =
                 CloudClient::new(&args.server, Duration::from_millis(cfg.request_timeout_ms))?
-                    .with_token(read_token(
-                        args.token.as_deref(),
-                        args.token_file.as_deref(),
-                    )?);
+                    .with_token(args.auth.read()?);
             let route = match &args.route_csv {
                 Some(path) => {
                     DriveCycle::load_csv(path).map_err(|e| anyhow::anyhow!("--route-csv: {e}"))?
