@@ -6,8 +6,9 @@
 //! async runtime's threads; the request awaits a oneshot. A solve is admitted only if it is
 //! expected to finish before the client's deadline ([`crate::admission`]), and the number
 //! pending or running is also capped (`queue_bound`, a memory bound): otherwise the request
-//! is refused at once (503 + Retry-After), never queued without limit. Roll-outs (a few ms)
-//! run on tokio's blocking pool, at most one per worker.
+//! is refused at once (503 + Retry-After), never queued without limit. Roll-outs (~0.2 ms,
+//! bracketed by the table's stored policy) run on tokio's blocking pool, at most one per
+//! worker.
 //!
 //! Two modes answer the same response:
 //! * `shared`: the full-trip table of the request's bucketed condition comes from the
