@@ -21,6 +21,9 @@ fn default_grid() -> Config {
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
@@ -134,6 +137,67 @@ async fn load_receding_mode_plans_per_second() {
     );
 }
 
+/// Receding mode beyond its capacity with a client deadline: every accepted plan should
+/// come within the deadline, and the refusals at once.
+async fn receding_mode_over_capacity_with_a_deadline() {
+    const DEADLINE_MS: u64 = 1000;
+    let srv = Arc::new(
+        TestServer::start(Config {
+            planning: PlanningMode::Receding,
+            ..default_grid()
+        })
+        .await,
+    );
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut tasks = Vec::new();
+    for c in 0..32usize {
+        let srv = srv.clone();
+        tasks.push(tokio::spawn(async move {
+            let (mut ok, mut refused) = (Vec::new(), Vec::new());
+            let mut i = 0usize;
+            while Instant::now() < deadline && i < 100_000 {
+                let req = plan_request(&format!("bus-{c}"), ((c * 37 + i * 60) % 1300) as f64, 0.7);
+                let t = Instant::now();
+                let (status, _, _) = srv
+                    .post_with_deadline("/v1/plan", &req, &DEADLINE_MS.to_string())
+                    .await;
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                match status {
+                    200 => ok.push(ms),
+                    503 => {
+                        refused.push(ms);
+                        // A bus would wait Retry-After; a short pause keeps the pressure on.
+                        tokio::time::sleep(Duration::from_millis(20)).await;
+                    }
+                    other => panic!("status {other}"),
+                }
+                i += 1;
+            }
+            (ok, refused)
+        }));
+    }
+    let (mut ok, mut refused) = (Vec::new(), Vec::new());
+    for t in tasks {
+        let (o, r) = t.await.unwrap();
+        ok.extend(o);
+        refused.extend(r);
+    }
+    ok.sort_by(f64::total_cmp);
+    refused.sort_by(f64::total_cmp);
+    let late = ok.iter().filter(|&&ms| ms > DEADLINE_MS as f64).count();
+    println!(
+        "receding, 32 clients, deadline {DEADLINE_MS} ms, 5 s: {} accepted (p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms, {late} past the deadline); {} refused (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
+        ok.len(),
+        percentile(&ok, 0.5),
+        percentile(&ok, 0.99),
+        percentile(&ok, 1.0),
+        refused.len(),
+        percentile(&refused, 0.5),
+        percentile(&refused, 0.99),
+        percentile(&refused, 1.0),
+    );
+}
+
 fn main() {
     // `cargo bench` passes `--bench`; nothing else is accepted.
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -145,5 +209,6 @@ fn main() {
         cached_plan_latency_with_the_default_grid().await;
         load_shared_mode_plans_per_second().await;
         load_receding_mode_plans_per_second().await;
+        receding_mode_over_capacity_with_a_deadline().await;
     });
 }
