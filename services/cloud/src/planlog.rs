@@ -8,6 +8,12 @@
 //! On shutdown the writer drains what is queued within the grace period. What *is*
 //! acknowledged to a client (routes, vehicle types, models, trip reports) is written in the
 //! request, durably, before the answer.
+//!
+//! The writer lingers up to [`LINGER`] after the first entry of a batch before it commits, so a
+//! fleet's plans go to disk as a few large transactions per second rather than one durable
+//! commit (an fsync) per plan: at thousands of plans per second the per-commit cost, on the
+//! same cores that plan, was a fifth of the service's throughput. A crash loses at most that
+//! interval of a log that is best effort anyway.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -19,7 +25,10 @@ use tokio::task::JoinHandle;
 use crate::metrics::Metrics;
 
 /// Most entries written in one transaction.
-const BATCH: usize = 500;
+const BATCH: usize = 1000;
+
+/// Longest wait, after the first entry of a batch, for more before the batch is written.
+const LINGER: Duration = Duration::from_millis(200);
 
 /// Pause after a failed batch before the next (the database may be restarting).
 const RETRY_PAUSE: Duration = Duration::from_secs(1);
@@ -96,14 +105,26 @@ async fn write_loop(
         };
         let Some(first) = first else { break };
         batch.push(first);
+        let linger_until = tokio::time::Instant::now() + LINGER;
+        let mut stopping = false;
         while batch.len() < BATCH {
-            match rx.try_recv() {
-                Ok(e) => batch.push(e),
-                Err(_) => break,
+            tokio::select! {
+                e = tokio::time::timeout_at(linger_until, rx.recv()) => match e {
+                    Ok(Some(e)) => batch.push(e),
+                    // The linger is over, or every sender is gone.
+                    Err(_) | Ok(None) => break,
+                },
+                _ = stop.notified() => {
+                    stopping = true;
+                    break;
+                }
             }
         }
-        if !write_batch(&store, &mut batch, &metrics).await {
+        if !write_batch(&store, &mut batch, &metrics).await && !stopping {
             tokio::time::sleep(RETRY_PAUSE).await;
+        }
+        if stopping {
+            break;
         }
     }
     // Shutdown: write what is still queued.
