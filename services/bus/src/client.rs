@@ -246,12 +246,14 @@ impl CloudClient {
         })
     }
 
-    /// `POST /v1/plan`, telling the service how long this client waits
+    /// `POST /v1/routes/{route_id}/plan`, telling the service how long this client waits
     /// ([`ems_api::DEADLINE_HEADER`]): a plan that would come too late is refused at once
-    /// and the bus keeps its rule instead of waiting out the timeout.
+    /// and the bus keeps its rule instead of waiting out the timeout. The route is in the
+    /// path (and in the body) so that a load balancer hashing on the path sends every plan
+    /// of a route to the replica that holds its value tables.
     pub async fn plan(&self, req: &PlanRequest) -> Result<PlanResponse, RequestError> {
         let resp = self
-            .authorized(self.http.post(format!("{}/v1/plan", self.base)))
+            .authorized(self.http.post(self.plan_url(&req.route_id)))
             .timeout(self.timeout)
             .header(
                 ems_api::DEADLINE_HEADER,
@@ -262,6 +264,21 @@ impl CloudClient {
             .await
             .map_err(|e| self.transport(e))?;
         self.answer(resp).await
+    }
+
+    /// The plan endpoint of `route_id` (the id percent-encoded as a path segment).
+    pub fn plan_url(&self, route_id: &str) -> String {
+        match reqwest::Url::parse(&self.base) {
+            Ok(mut url) => {
+                if let Ok(mut path) = url.path_segments_mut() {
+                    path.pop_if_empty()
+                        .extend(["v1", "routes", route_id, "plan"]);
+                }
+                url.to_string()
+            }
+            // `new` checked the base; keep the plain form should it ever not parse.
+            Err(_) => format!("{}/v1/routes/{route_id}/plan", self.base),
+        }
     }
 
     /// `POST /v1/trips`: one trip's report (idempotent per bus and trip id, so a retry after
@@ -356,6 +373,17 @@ mod tests {
             a.windows(2).any(|w| w[0] != w[1]),
             "jitter must vary the delay"
         );
+    }
+
+    #[test]
+    fn plans_go_to_the_route_path() {
+        let c = CloudClient::new("http://127.0.0.1:8080/", Duration::from_secs(1)).unwrap();
+        assert_eq!(
+            c.plan_url("line-7.b_2"),
+            "http://127.0.0.1:8080/v1/routes/line-7.b_2/plan"
+        );
+        let c = CloudClient::new("http://h:1/ems", Duration::from_secs(1)).unwrap();
+        assert_eq!(c.plan_url("a b"), "http://h:1/ems/v1/routes/a%20b/plan");
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! of Fig. 12 against a virtual HESS, [`plant`]) on the *actual* demand of its trip
 //! ([`traffic`]: the route's profile with seeded traffic variation and the actual passenger
 //! load), paced by the scaled wall clock ([`trip`]), while a poller task asks the cloud
-//! (`POST /v1/plan`, [`client`], [`poller`]) for a new reference every 60 s. The loop never
+//! (`POST /v1/routes/{route_id}/plan`, [`client`], [`poller`]) for a new reference every 60 s. The loop never
 //! waits on the network; without a valid plan it runs the pure rule with the last rule
 //! received. [`fleet`] runs many such buses in one process and reports plan latency
 //! percentiles ([`stats`]) and errors. [`config`] holds a trip's settings, [`report`] what

@@ -1,4 +1,4 @@
-//! The cloud as the trip loop's plan source: `POST /v1/plan` over HTTP, in a task of its own.
+//! The cloud as the trip loop's plan source: `POST /v1/routes/{route_id}/plan` over HTTP, in a task of its own.
 //!
 //! The trip loop and the poller talk through `watch` channels, so neither ever waits for the
 //! other beyond what the loop allows:

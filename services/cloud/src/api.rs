@@ -217,9 +217,70 @@ pub async fn plan(
     headers: HeaderMap,
     ApiJson(req): ApiJson<PlanRequest>,
 ) -> AppResult<Json<PlanResponse>> {
+    answer_plan(&s, &headers, req).await
+}
+
+/// Plan the next horizon for one bus of the route in the path: `POST /v1/plan` with the
+/// route in the request line, so that a load balancer can hash on the path and keep every
+/// route's plans (and its value tables) on one replica. The body is a plan request whose
+/// `route_id` may be left out; when given it must be the path's. Role: fleet or admin.
+#[utoipa::path(post, path = "/v1/routes/{id}/plan", request_body = PlanRequest, security(("bearer" = [])),
+    params(
+        ("id" = String, Path, description = "The route the bus drives (the body's `route_id`, which may then be left out)"),
+        ("x-request-deadline-ms" = Option<u64>, Header,
+            description = "How long the client waits, ms (default and ceiling: the service's request timeout)")),
+    responses(
+        (status = 200, description = "Reference profiles and rule", body = PlanResponse),
+        (status = 400, description = "Malformed JSON or x-request-deadline-ms, or a body `route_id` other than the path's", body = ErrorBody),
+        (status = 401, description = "No valid bearer token", body = ErrorBody),
+        (status = 403, description = "The token's role may not plan", body = ErrorBody),
+        (status = 404, description = "Unknown route or vehicle type", body = ErrorBody),
+        (status = 413, description = "Body too large", body = ErrorBody),
+        (status = 422, description = "A field is out of range or invalid", body = ErrorBody),
+        (status = 503, description = "The solve would finish after the deadline, the queue is full or the model is not ready; see Retry-After", body = ErrorBody),
+        (status = 504, description = "Deadline passed", body = ErrorBody),
+    ))]
+pub async fn plan_route(
+    State(s): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    ApiJson(mut body): ApiJson<serde_json::Value>,
+) -> AppResult<Json<PlanResponse>> {
+    if let Some(fields) = body.as_object_mut() {
+        match fields.get("route_id") {
+            None | Some(serde_json::Value::Null) => {
+                fields.insert("route_id".into(), serde_json::Value::String(id));
+            }
+            Some(serde_json::Value::String(named)) if *named != id => {
+                return Err(ApiError::new(
+                    StatusCode::BAD_REQUEST,
+                    "route_mismatch",
+                    format!(
+                        "route_id `{}` in the body is not the route `{}` of the path",
+                        echo(named),
+                        echo(&id)
+                    ),
+                    Some("route_id"),
+                ));
+            }
+            // The path's own id, or a value of the wrong type the parser names below.
+            Some(_) => {}
+        }
+    }
+    let req: PlanRequest =
+        serde_path_to_error::deserialize(body).map_err(ApiError::from_json_error)?;
+    answer_plan(&s, &headers, req).await
+}
+
+/// What both plan endpoints do with a parsed request.
+async fn answer_plan(
+    s: &AppState,
+    headers: &HeaderMap,
+    req: PlanRequest,
+) -> AppResult<Json<PlanResponse>> {
     let t0 = Instant::now();
     // The client's own deadline, never past the service's request timeout.
-    let ms = deadline_ms(&headers)?
+    let ms = deadline_ms(headers)?
         .unwrap_or(s.config.request_timeout_ms)
         .min(s.config.request_timeout_ms);
     let job = s.plan_job(&req, t0 + Duration::from_millis(ms))?;
@@ -995,6 +1056,7 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
     ),
     paths(
         plan,
+        plan_route,
         predict,
         post_trip,
         list_trips,

@@ -227,6 +227,7 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         |access: Access| middleware::from_fn_with_state((auth.clone(), access), auth::require);
     let fleet = Router::new()
         .route("/v1/plan", post(api::plan))
+        .route("/v1/routes/{id}/plan", post(api::plan_route))
         .route("/v1/predict", post(api::predict))
         .route("/v1/trips", post(api::post_trip))
         .route_layer(group(Access::FLEET));

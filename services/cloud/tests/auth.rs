@@ -112,6 +112,12 @@ fn the_cases() -> Vec<Case> {
         },
         Case {
             method: "POST",
+            path: "/v1/routes/synthetic-1/plan",
+            body: |_| Body::Json(plan_request("bus-1", 0.0, 0.8)),
+            expect: [401, 403, 200, 200],
+        },
+        Case {
+            method: "POST",
             path: "/v1/predict",
             body: |_| {
                 Body::Json(

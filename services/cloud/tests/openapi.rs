@@ -29,6 +29,7 @@ fn the_document_names_every_endpoint() {
         "/v1/routes",
         "/v1/routes/{id}",
         "/v1/routes/{id}/versions",
+        "/v1/routes/{id}/plan",
         "/v1/vehicle-types",
         "/v1/vehicle-types/{name}",
         "/v1/models",

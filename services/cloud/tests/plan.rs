@@ -606,3 +606,91 @@ async fn the_gbdt_trained_at_start_makes_the_service_ready() {
         .unwrap();
     assert!((0.0..=1.0).contains(&p.predict("synthetic-1", future).unwrap()));
 }
+
+/// `POST /v1/routes/{id}/plan` is `POST /v1/plan` with the route in the request line (what a
+/// load balancer hashes on): the same plan, the body's `route_id` optional, a different one
+/// refused naming `route_id`, an unknown route 404, and the answer counted by its template.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_route_path_plans_like_v1_plan_and_refuses_another_route_in_the_body() {
+    let srv = TestServer::start(small_config()).await;
+    let (status, _, flat) = srv
+        .post("/v1/plan", &plan_request("bus-1", 30.0, 0.8))
+        .await;
+    assert_eq!(status, 200, "{flat}");
+
+    // The same request through the route's path: the same plan from the same table.
+    let (status, _, routed) = srv
+        .post(
+            "/v1/routes/synthetic-1/plan",
+            &plan_request("bus-1", 30.0, 0.8),
+        )
+        .await;
+    assert_eq!(status, 200, "{routed}");
+    for key in [
+        "p_demand_ref_w",
+        "p_bat_ref_w",
+        "p_sc_ref_w",
+        "rule",
+        "cost",
+    ] {
+        assert_eq!(routed[key], flat[key], "{key}");
+    }
+    assert_eq!(routed["route_version"], flat["route_version"]);
+    assert_eq!(routed["solver"]["table_reused"], true);
+
+    // The body may leave the route out: the path names it.
+    let mut bare = plan_request("bus-2", 30.0, 0.8);
+    bare.as_object_mut().unwrap().remove("route_id");
+    let (status, _, v) = srv.post("/v1/routes/synthetic-1/plan", &bare).await;
+    assert_eq!(status, 200, "{v}");
+    assert_eq!(v["p_demand_ref_w"], flat["p_demand_ref_w"]);
+    // … but not on the flat endpoint.
+    let (status, _, v) = srv.post("/v1/plan", &bare).await;
+    assert_eq!(
+        (status, v["error"]["field"].as_str()),
+        (422, Some("route_id"))
+    );
+
+    // Another route in the body than in the path: 400 naming route_id, nothing solved.
+    let solves = srv.state.metrics.dp_solves.get();
+    let mut other = plan_request("bus-3", 30.0, 0.8);
+    other["route_id"] = json!("elsewhere");
+    let (status, _, v) = srv.post("/v1/routes/synthetic-1/plan", &other).await;
+    assert_eq!(status, 400, "{v}");
+    assert_eq!(v["error"]["code"], "route_mismatch");
+    assert_eq!(v["error"]["field"], "route_id");
+    // A route_id of the wrong type is named by the parser.
+    other["route_id"] = json!(7);
+    let (status, _, v) = srv.post("/v1/routes/synthetic-1/plan", &other).await;
+    assert_eq!(
+        (status, v["error"]["field"].as_str()),
+        (422, Some("route_id"))
+    );
+    // An unknown route in the path: 404 naming route_id.
+    let (status, _, v) = srv.post("/v1/routes/no-such-route/plan", &bare).await;
+    assert_eq!(status, 404, "{v}");
+    assert_eq!(v["error"]["field"], "route_id");
+    // Other fields are checked as on /v1/plan.
+    let mut bad = plan_request("bus-4", 30.0, 0.8);
+    bad["soh"] = json!(2.0);
+    let (status, _, v) = srv.post("/v1/routes/synthetic-1/plan", &bad).await;
+    assert_eq!((status, v["error"]["field"].as_str()), (422, Some("soh")));
+    // Malformed JSON is a 400, as everywhere.
+    let r = srv
+        .client
+        .post(srv.url("/v1/routes/synthetic-1/plan"))
+        .header("content-type", "application/json")
+        .body("{\"bus_id\"")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 400);
+    assert_eq!(srv.state.metrics.dp_solves.get(), solves);
+
+    let text = srv.metrics_text().await;
+    assert!(
+        text.contains(r#"route="/v1/routes/{id}/plan",method="POST",status="200""#),
+        "{text}"
+    );
+    srv.stop().await.unwrap();
+}
