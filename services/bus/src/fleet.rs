@@ -226,6 +226,12 @@ pub struct FleetReport {
     pub latency_ms: LatencyMs,
     /// Failed request attempts by kind.
     pub errors: ErrorCounts,
+    /// Polls that got no plan after every retry, summed over buses.
+    pub polls_failed: u64,
+    /// The most polls any one bus failed.
+    pub polls_failed_max_per_bus: u64,
+    /// Buses that failed at least one poll.
+    pub buses_with_failed_polls: usize,
     /// Simulated seconds on the pure rule, summed over buses.
     pub fallback_s_total: f64,
     /// Plans the buses' acceptance check refused, by reason, over every trip.
@@ -267,6 +273,11 @@ impl std::fmt::Display for FleetReport {
             f,
             "  errors    timeout {}, connect {}, 4xx {}, 5xx {}, 503 {}",
             e.timeout, e.connect, e.http_4xx, e.http_5xx, e.rejected_503
+        )?;
+        writeln!(
+            f,
+            "  polls     {} failed after every retry ({} buses, at most {} per bus)",
+            self.polls_failed, self.buses_with_failed_polls, self.polls_failed_max_per_bus
         )?;
         writeln!(
             f,
@@ -486,9 +497,11 @@ pub async fn run_fleet_reporting(
 
     let mut trips = Vec::new();
     let mut per_bus_cost = Vec::with_capacity(cfg.buses);
+    let mut per_bus_failed = Vec::with_capacity(cfg.buses);
     while let Some(joined) = tasks.join_next().await {
         let bus_trips = joined.map_err(|e| anyhow::anyhow!("a bus task failed: {e}"))??;
         per_bus_cost.push(bus_trips.iter().map(|t| t.cost.settled_usd).sum::<f64>());
+        per_bus_failed.push(bus_trips.iter().map(|t| t.plans_failed).sum::<u64>());
         trips.extend(bus_trips);
     }
     ticker.abort();
@@ -515,6 +528,9 @@ pub async fn run_fleet_reporting(
         },
         latency_ms: stats.latency_ms(),
         errors: stats.counters.errors(),
+        polls_failed: per_bus_failed.iter().sum(),
+        polls_failed_max_per_bus: per_bus_failed.iter().copied().max().unwrap_or(0),
+        buses_with_failed_polls: per_bus_failed.iter().filter(|&&n| n > 0).count(),
         fallback_s_total: trips.iter().map(|t| t.log.fallback_s).sum(),
         rejected_plans: trips
             .iter()
@@ -564,6 +580,9 @@ mod tests {
             plans_per_s: 0.0,
             latency_ms: LatencyMs::default(),
             errors: ErrorCounts::default(),
+            polls_failed: 0,
+            polls_failed_max_per_bus: 0,
+            buses_with_failed_polls: 0,
             fallback_s_total: 0.0,
             rejected_plans: Default::default(),
             cost_usd_mean: 0.0,
@@ -580,6 +599,7 @@ mod tests {
             keys,
             [
                 "buses",
+                "buses_with_failed_polls",
                 "cost_usd_mean",
                 "duration_s",
                 "errors",
@@ -587,6 +607,8 @@ mod tests {
                 "latency_ms",
                 "plans",
                 "plans_per_s",
+                "polls_failed",
+                "polls_failed_max_per_bus",
                 "rejected_plans",
                 "soc_sc_max",
                 "soc_sc_min",
