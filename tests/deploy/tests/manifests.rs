@@ -444,3 +444,59 @@ fn fleet_job_targets_the_service() {
         .any(|m| m["mountPath"].as_str() == Some(dir.as_str())));
     find(&docs, "ConfigMap", "ems-routes");
 }
+
+/// The ingress keeps each route's plans on one pod: the plan path the code serves is hashed
+/// consistently on the URI and routed to a Service over the cloud's pods; the rest goes round
+/// robin to the cloud's Service.
+#[test]
+fn the_ingress_hashes_plans_on_the_route() {
+    let docs = documents();
+    assert!(
+        ems_cloud::openapi_json().contains("\"/v1/routes/{id}/plan\""),
+        "the code no longer serves the route's plan path"
+    );
+    let dep = find(&docs, "Deployment", "ems-cloud");
+    let pod_labels = &dep["spec"]["template"]["metadata"]["labels"];
+    let port_name = dep["spec"]["template"]["spec"]["containers"][0]["ports"][0]["name"]
+        .as_str()
+        .unwrap();
+
+    let plans = find(&docs, "Ingress", "ems-cloud-plans");
+    let notes = &plans["metadata"]["annotations"];
+    assert_eq!(
+        notes["nginx.ingress.kubernetes.io/upstream-hash-by"].as_str(),
+        Some("$uri")
+    );
+    assert_eq!(
+        notes["nginx.ingress.kubernetes.io/use-regex"].as_str(),
+        Some("true")
+    );
+    let retry = notes["nginx.ingress.kubernetes.io/proxy-next-upstream"]
+        .as_str()
+        .unwrap();
+    assert!(
+        retry.contains("error") && retry.contains("non_idempotent"),
+        "{retry}"
+    );
+    let path = &plans["spec"]["rules"][0]["http"]["paths"][0];
+    // The regex is the path template with its one parameter as a path segment.
+    assert_eq!(path["path"].as_str(), Some("/v1/routes/[^/]+/plan"));
+    let backend = &path["backend"]["service"];
+    let svc = find(&docs, "Service", backend["name"].as_str().unwrap());
+    assert_eq!(&svc["spec"]["selector"], pod_labels);
+    assert_eq!(
+        svc["spec"]["ports"][0]["targetPort"].as_str(),
+        Some(port_name)
+    );
+
+    let rest = find(&docs, "Ingress", "ems-cloud");
+    let path = &rest["spec"]["rules"][0]["http"]["paths"][0];
+    assert_eq!(path["path"].as_str(), Some("/"));
+    assert_eq!(
+        path["backend"]["service"]["name"].as_str(),
+        Some("ems-cloud")
+    );
+    assert!(rest["metadata"]["annotations"]
+        .get("nginx.ingress.kubernetes.io/upstream-hash-by")
+        .is_none());
+}
