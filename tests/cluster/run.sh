@@ -117,6 +117,17 @@ echo "replica $KILLED restarted and ready in $((SECONDS - t1)) s"
 
 wait "$FLEET_PID" || fail "the fleet exited with an error (see fleet.log)"
 FLEET_PID=""
+echo "plans of the restarted replica $KILLED during the rest of the fleet run: $(plans_of "$KILLED")"
+# Should the restart have taken most of the run on a loaded machine: one plan per route
+# through the balancer, so that the restarted replica's share of the routes reaches it.
+FLEET="$(cat "$EMS_CLUSTER_DIR/tokens/fleet.token")"
+for route in synthetic-1 $(seq -f 'city-%02g' 1 12); do
+  code="$(curl -s -o /dev/null -w '%{http_code}' --max-time 30 -X POST \
+    -H "authorization: Bearer $FLEET" -H 'content-type: application/json' \
+    -d '{"bus_id":"probe","trip_start":"2014-11-03T08:00:00+08:00","position_s":0,"soc_bat":0.6,"soc_sc":0.8,"soh":1.0}' \
+    "http://127.0.0.1:$PORT/v1/routes/$route/plan")"
+  [ "$code" = 200 ] || fail "a plan of $route through the balancer answered $code"
+done
 status_json >"$EMS_CLUSTER_DIR/after.json"
 "$CLUSTER" status
 
