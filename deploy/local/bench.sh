@@ -9,7 +9,9 @@
 # solves summed over them, table memory, and the fleet's plans, latency, errors, failed polls
 # and SOC_sc range. Usage: deploy/local/bench.sh [MODE...] (default: all four).
 # Environment: BUSES (2000), TIME_SCALE (10), DURATION_S (600), ROUTES (12), PORT (18180),
-# OUT (a new directory under /tmp) for the JSON of each run; EMS_BUS_BIN (target/release/ems-bus).
+# OUT (a new directory under /tmp) for the JSON of each run; EMS_BUS_BIN (target/release/ems-bus);
+# CACHE_MB (3072): each replica's table cache, large enough that no run evicts (a single
+# replica, or round robin, holds every route's tables), so the solves compare the balancing only.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 CLUSTER="$ROOT/deploy/local/cluster.sh"
@@ -17,7 +19,9 @@ BUS_BIN="${EMS_BUS_BIN:-$ROOT/target/release/ems-bus}"
 BUSES="${BUSES:-2000}" TIME_SCALE="${TIME_SCALE:-10}" DURATION_S="${DURATION_S:-600}"
 ROUTES="${ROUTES:-12}" PORT="${PORT:-18180}"
 OUT="${OUT:-$(mktemp -d /tmp/ems-cluster-bench-XXXXXX)}"
+mkdir -p "$OUT"
 export EMS_CLUSTER_DIR="${EMS_CLUSTER_DIR:-/tmp/ems-cluster-bench}"
+export EMS_CLUSTER_CLOUD_ARGS="--cache-mb ${CACHE_MB:-3072} ${EMS_CLUSTER_CLOUD_ARGS:-}"
 FLEET_PID=""
 cleanup() {
   [ -z "$FLEET_PID" ] || kill -KILL "$FLEET_PID" 2>/dev/null || true
@@ -70,8 +74,9 @@ if os.path.exists(before):
     solves_all = solves + killed.get("dp_solves", 0)
     extra += f"; solves incl. the killed process: {solves_all}"
 mb = " / ".join(f"{r.get('table_cache_bytes', 0) / 1e6:.0f}" for r in reps)
+evictions = sum(r.get("cache_evictions", 0) for r in reps)
 l, e = fleet["latency_ms"], fleet["errors"]
-print(f"{mode}: plans per replica {split} (fleet {fleet['plans']}), DP solves {solves}, table MB {mb}, "
+print(f"{mode}: plans per replica {split} (fleet {fleet['plans']}), DP solves {solves}, table MB {mb}, evictions {evictions}, "
       f"p50/p90/p99/max {l['p50']:.1f}/{l['p90']:.1f}/{l['p99']:.1f}/{l['max']:.0f} ms, errors {e}, "
       f"failed polls {fleet['polls_failed']} ({fleet['buses_with_failed_polls']} buses, max {fleet['polls_failed_max_per_bus']}/bus), "
       f"SOC_sc {fleet['soc_sc_min']:.3f}..{fleet['soc_sc_max']:.3f}{extra}")

@@ -434,6 +434,8 @@ def metrics(p):
             out["table_cache_bytes"] = int(value)
         elif name == "ems_table_cache_hits_total":
             out["cache_hits"] = int(value)
+        elif name == "ems_table_cache_evictions_total":
+            out["cache_evictions"] = int(value)
     return out
 
 servers = {}
