@@ -1,17 +1,20 @@
 #!/usr/bin/env bash
 # A local multi-replica ems-cloud behind HAProxy, with real parts, everything on 127.0.0.1:
 #
-#   deploy/local/cluster.sh up [--replicas N] [--port P] [--routes R] [--balance uri|roundrobin]
+#   deploy/local/cluster.sh up [--replicas N] [--port P] [--routes R] [--routes-dir DIR]
+#                              [--balance uri|roundrobin]
 #   deploy/local/cluster.sh status [--json]
 #   deploy/local/cluster.sh down
 #
 # `up` starts (or, run again, completes — it is idempotent) a scratch PostgreSQL server (the
 # Debian package), N `ems-cloud` replicas sharing it (ports P+1 … P+N), and HAProxy on port P
 # (the Debian package; deploy/local/haproxy.cfg.in), uploads R synthetic routes (`city-01` …,
-# besides the built-in `synthetic-1`) through the balancer, and returns once every replica
+# besides the built-in `synthetic-1`) through the balancer — or, with `--routes-dir DIR`, the
+# real cycles `DIR/NAME.csv` as routes `NAME` (every replica reads DIR at start; `--routes`
+# then defaults to 0) — and returns once every replica
 # lists every route and the balancer answers /readyz. A replica that died is started again by
 # the next `up`. Missing packages are installed with apt-get (as root). Defaults: 3 replicas,
-# port 8080, 12 routes, `--balance uri` (consistent hashing on the path).
+# port 8080, 12 synthetic routes, `--balance uri` (consistent hashing on the path).
 #
 # `status` prints each replica's plans and DP solves (from its /metrics) and HAProxy's view of
 # it; `--json` prints the same as one JSON object. `down` stops everything `up` started
@@ -38,7 +41,7 @@ die() {
 log() { echo "cluster.sh: $*" >&2; }
 
 usage() {
-  sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//' >&2
+  sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//' >&2
   exit 2
 }
 
@@ -208,6 +211,7 @@ replica_start() {
     --fleet-token-file "$DIR/tokens/fleet.token" \
     --viewer-token-file "$DIR/tokens/viewer.token" \
     --admin-token-file "$DIR/tokens/admin.token" \
+    ${ROUTES_DIR:+--routes-dir "$ROUTES_DIR"} \
     ${EMS_CLUSTER_CLOUD_ARGS:-} >>"$DIR/replica-$i.log" 2>&1) &
   echo $! >"$pidfile"
   log "replica $i: ems-cloud pid $(cat "$pidfile") on 127.0.0.1:$port"
@@ -258,9 +262,14 @@ if versions:
 EOF
 }
 
+# The CSV files of --routes-dir, one a line.
+route_files() {
+  [ -z "${ROUTES_DIR:-}" ] || find -L "$ROUTES_DIR" -maxdepth 1 -name '*.csv' -type f
+}
+
 # Waits until every replica lists every route (they pick up the others' writes within 10 s).
 wait_routes() {
-  local want=$((ROUTES + 1)) i t0=$SECONDS n
+  local want=$((ROUTES + 1 + $(route_files | wc -l))) i t0=$SECONDS n
   for ((i = 1; i <= REPLICAS; i++)); do
     while true; do
       n="$(curl -s --max-time 5 -H "authorization: Bearer $(cat "$DIR/tokens/viewer.token")" \
@@ -308,13 +317,14 @@ haproxy_start() {
 # ---------------------------------------------------------------- commands
 
 cmd_up() {
-  local replicas="" port="" routes="" balance=""
+  local replicas="" port="" routes="" balance="" routes_dir=""
   while [ $# -gt 0 ]; do
     case "$1" in
       --replicas) replicas="${2:?--replicas N}"; shift 2 ;;
       --port) port="${2:?--port P}"; shift 2 ;;
       --routes) routes="${2:?--routes R}"; shift 2 ;;
       --balance) balance="${2:?--balance uri|roundrobin}"; shift 2 ;;
+      --routes-dir) routes_dir="${2:?--routes-dir DIR}"; shift 2 ;;
       -h | --help) usage ;;
       *) die "up: unknown option $1" ;;
     esac
@@ -325,17 +335,24 @@ cmd_up() {
   [ -z "$balance" ] || [ "$balance" = uri ] || [ "$balance" = roundrobin ] \
     || die "up: --balance is uri (consistent hashing on the path) or roundrobin, not $balance"
   mkdir -p "$DIR"
-  REPLICAS="" PORT="" ROUTES="" BALANCE="" PG_PORT=""
+  if [ -n "$routes_dir" ]; then
+    [ -d "$routes_dir" ] || die "up: --routes-dir $routes_dir is not a directory"
+    routes_dir="$(cd "$routes_dir" && pwd)"
+  fi
+  REPLICAS="" PORT="" ROUTES="" BALANCE="" PG_PORT="" ROUTES_DIR=""
   load_state
   if [ -n "$REPLICAS" ]; then
     # A cluster was started here: `up` completes it, with the same settings.
-    for pair in "replicas:$replicas:$REPLICAS" "port:$port:$PORT" "routes:$routes:$ROUTES" "balance:$balance:$BALANCE"; do
+    for pair in "replicas:$replicas:$REPLICAS" "port:$port:$PORT" "routes:$routes:$ROUTES" "balance:$balance:$BALANCE" "routes-dir:$routes_dir:$ROUTES_DIR"; do
       IFS=: read -r name given current <<<"$pair"
       [ -z "$given" ] || [ "$given" = "$current" ] \
         || die "a cluster with --$name $current is up in $DIR: run \`$0 down\` first"
     done
   else
-    REPLICAS="${replicas:-3}" PORT="${port:-8080}" ROUTES="${routes:-12}" BALANCE="${balance:-uri}"
+    ROUTES_DIR="$routes_dir"
+    local default_routes=12
+    [ -z "$ROUTES_DIR" ] || default_routes=0
+    REPLICAS="${replicas:-3}" PORT="${port:-8080}" ROUTES="${routes:-$default_routes}" BALANCE="${balance:-uri}"
     [ "$REPLICAS" -ge 1 ] && [ "$REPLICAS" -le 32 ] || die "up: --replicas must be in 1..32"
     [ "$PORT" -ge 1024 ] && [ $((PORT + REPLICAS)) -le 65535 ] || die "up: --port must leave room for the replicas' ports"
     ensure_packages
@@ -346,6 +363,7 @@ PORT=$PORT
 ROUTES=$ROUTES
 BALANCE=$BALANCE
 PG_PORT=$PG_PORT
+ROUTES_DIR=$(printf '%q' "$ROUTES_DIR")
 EOF
   fi
   ensure_packages
@@ -365,7 +383,7 @@ EOF
   wait_200 "http://127.0.0.1:$PORT/readyz" "$READY_WAIT_S" "the balancer"
   upload_routes
   wait_routes
-  echo "cluster up: http://127.0.0.1:$PORT ($REPLICAS replicas, $((ROUTES + 1)) routes, balance $BALANCE); tokens in $DIR/tokens"
+  echo "cluster up: http://127.0.0.1:$PORT ($REPLICAS replicas, $((ROUTES + 1 + $(route_files | wc -l))) routes, balance $BALANCE); tokens in $DIR/tokens"
 }
 
 cmd_down() {
