@@ -91,6 +91,9 @@ async fn a_small_fleet_runs_without_errors() {
         "plans_per_s",
         "latency_ms",
         "errors",
+        "polls_failed",
+        "polls_failed_max_per_bus",
+        "buses_with_failed_polls",
         "fallback_s_total",
         "rejected_plans",
         "cost_usd_mean",
@@ -100,5 +103,10 @@ async fn a_small_fleet_runs_without_errors() {
     ] {
         assert!(json.get(key).is_some(), "missing {key}: {json}");
     }
-    assert_eq!(json.as_object().unwrap().len(), 12);
+    assert_eq!(json.as_object().unwrap().len(), 15);
+    assert_eq!(
+        (report.polls_failed, report.buses_with_failed_polls),
+        (0, 0),
+        "{report}"
+    );
 }
