@@ -41,7 +41,7 @@ cleanup() {
   fi
   if [ "$rc" != 0 ]; then
     echo "--- cluster logs (last lines) ---" >&2
-    for f in "$EMS_CLUSTER_DIR"/*.log "$EMS_CLUSTER_DIR"/fleet.*; do
+    for f in "$EMS_CLUSTER_DIR"/*.log "$EMS_CLUSTER_DIR"/fleet.json; do
       [ -f "$f" ] && { echo "== $f" >&2; tail -n 20 "$f" >&2; }
     done
   fi
