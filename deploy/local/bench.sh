@@ -40,6 +40,7 @@ for mode in "${modes[@]}"; do
     *) echo "unknown mode $mode" >&2; exit 2 ;;
   esac
   "$CLUSTER" down >/dev/null 2>&1 || true
+  rm -f "$EMS_CLUSTER_DIR"/replica-*.log # this run's logs only
   "$CLUSTER" up --port "$PORT" --routes "$ROUTES" "${args[@]}" 2>"$OUT/$mode.up.log" >/dev/null
   echo "$(date -u +%H:%M:%S) $mode: cluster up, fleet of $BUSES buses (load $(cut -d' ' -f1-3 /proc/loadavg))" >&2
   "$BUS_BIN" fleet --server "http://127.0.0.1:$PORT" --buses "$BUSES" --time-scale "$TIME_SCALE" \
