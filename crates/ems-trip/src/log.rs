@@ -145,26 +145,38 @@ impl TripLog {
                     let rule = ctrl.last_rule();
                     let origin = ctrl.rule_origin().describe();
                     let sustain_w_per_soc = ctrl.config().fallback_sustain_w_per_soc;
-                    match ctrl.soc_sc_target().filter(|_| sustain_w_per_soc > 0.0) {
-                        Some(soc_sc_target) => tracing::warn!(
+                    // A bus that starts before its first plan arrives is normal, not a fault
+                    // (a fleet of thousands would otherwise start with a warning per bus).
+                    let awaiting_first_plan = self.plans_installed == 0
+                        && matches!(reason, ems_onboard::FallbackReason::NoPlan);
+                    if awaiting_first_plan {
+                        tracing::info!(
                             bus,
                             t_s,
-                            ?reason,
-                            slope = rule.slope,
-                            intercept_w = rule.intercept_w,
-                            sustain_w_per_soc,
-                            soc_sc_target,
-                            "no valid plan: running the pure rule with {origin}, corrected \
+                            "no plan yet: running the pure rule with {origin} until the first plan"
+                        );
+                    } else {
+                        match ctrl.soc_sc_target().filter(|_| sustain_w_per_soc > 0.0) {
+                            Some(soc_sc_target) => tracing::warn!(
+                                bus,
+                                t_s,
+                                ?reason,
+                                slope = rule.slope,
+                                intercept_w = rule.intercept_w,
+                                sustain_w_per_soc,
+                                soc_sc_target,
+                                "no valid plan: running the pure rule with {origin}, corrected \
                              towards the SOC_sc target"
-                        ),
-                        None => tracing::warn!(
-                            bus,
-                            t_s,
-                            ?reason,
-                            slope = rule.slope,
-                            intercept_w = rule.intercept_w,
-                            "no valid plan: running the pure rule with {origin}"
-                        ),
+                            ),
+                            None => tracing::warn!(
+                                bus,
+                                t_s,
+                                ?reason,
+                                slope = rule.slope,
+                                intercept_w = rule.intercept_w,
+                                "no valid plan: running the pure rule with {origin}"
+                            ),
+                        }
                     }
                 }
             }
@@ -180,5 +192,67 @@ impl TripLog {
 
     pub(crate) fn close(&mut self, ctrl: &OnboardController) {
         self.final_rule = ctrl.last_rule();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::{Arc, Mutex};
+
+    use ems_onboard::{ControllerConfig, FallbackReason, Mode, OnboardController, Split};
+    use tracing::{Level, Subscriber};
+    use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
+
+    use super::TripLog;
+
+    /// Records the level of every event.
+    struct Levels(Arc<Mutex<Vec<Level>>>);
+
+    impl<S: Subscriber> Layer<S> for Levels {
+        fn on_event(&self, event: &tracing::Event<'_>, _: Context<'_, S>) {
+            self.0.lock().unwrap().push(*event.metadata().level());
+        }
+    }
+
+    fn pure_rule(reason: FallbackReason) -> Split {
+        Split {
+            p_bat_w: 0.0,
+            p_sc_w: 0.0,
+            p_unserved_w: 0.0,
+            mode: Mode::PureRule(reason),
+            limited: false,
+        }
+    }
+
+    fn levels_of(f: impl FnOnce(&mut TripLog, &OnboardController)) -> Vec<Level> {
+        let levels = Arc::new(Mutex::new(Vec::new()));
+        let subscriber = tracing_subscriber::registry().with(Levels(levels.clone()));
+        let ctrl = OnboardController::new(ControllerConfig::default()).unwrap();
+        let mut log = TripLog::new("bus-1");
+        tracing::subscriber::with_default(subscriber, || f(&mut log, &ctrl));
+        let got = levels.lock().unwrap().clone();
+        got
+    }
+
+    #[test]
+    fn waiting_for_the_first_plan_is_info_and_losing_the_plan_is_a_warning() {
+        // Before any plan: the normal start of a trip.
+        let levels = levels_of(|log, ctrl| {
+            log.account(&pure_rule(FallbackReason::NoPlan), ctrl, 0.0, 1.0);
+            log.account(&pure_rule(FallbackReason::NoPlan), ctrl, 1.0, 1.0);
+        });
+        assert_eq!(levels, vec![Level::INFO]);
+        assert_eq!(
+            levels_of(|log, ctrl| {
+                log.plans_installed = 1;
+                log.account(&pure_rule(FallbackReason::NoPlan), ctrl, 90.0, 1.0);
+            }),
+            vec![Level::WARN]
+        );
+        // Any other reason is a warning even before the first plan.
+        let other = levels_of(|log, ctrl| {
+            log.account(&pure_rule(FallbackReason::Expired), ctrl, 0.0, 1.0);
+        });
+        assert_eq!(other, vec![Level::WARN]);
     }
 }
