@@ -212,3 +212,44 @@ async fn idle_and_silent_connections_are_closed_after_the_header_read_timeout() 
     );
     srv.stop().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_beyond_the_limit_wait_until_one_closes() {
+    let srv = TestServer::start(Config {
+        max_connections: 1,
+        // Far longer than the test: only the client can end the first connection.
+        header_read_timeout_s: 600.0,
+        ..small_config()
+    })
+    .await;
+    // The one permitted connection, held open without a request. The server accepts it as
+    // soon as it is made (its permit is free); a short pause lets the accept loop take it.
+    let holder = tokio::net::TcpStream::connect(srv.addr).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    // A second connection: the kernel completes it (listen backlog), the server does not
+    // serve it while the first holds the only permit.
+    let mut waiting = tokio::net::TcpStream::connect(srv.addr).await.unwrap();
+    waiting
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n")
+        .await
+        .unwrap();
+    let mut buf = Vec::new();
+    let early = tokio::time::timeout(Duration::from_secs(2), waiting.read_to_end(&mut buf)).await;
+    assert!(
+        early.is_err() && buf.is_empty(),
+        "a connection beyond max_connections was served: {:?}",
+        String::from_utf8_lossy(&buf)
+    );
+    // The first closes: the waiting one is served.
+    drop(holder);
+    tokio::time::timeout(Duration::from_secs(30), waiting.read_to_end(&mut buf))
+        .await
+        .expect("the waiting connection is served once a permit is free")
+        .unwrap();
+    assert!(
+        String::from_utf8_lossy(&buf).starts_with("HTTP/1.1 200"),
+        "{}",
+        String::from_utf8_lossy(&buf)
+    );
+    srv.stop().await.unwrap();
+}
