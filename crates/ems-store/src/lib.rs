@@ -38,7 +38,7 @@ use sqlx::{AnyPool, Executor};
 pub use error::StoreError;
 pub use models::{ModelInfo, NewModel, StoredModel};
 pub use routes::{RouteProfile, RouteSource, RouteVersionInfo, StoredRoute};
-pub use telemetry::{PlanLogEntry, PlanQuery, PruneCounts, TripInsert, TripQuery, TripRecord};
+pub use telemetry::{PlanLogEntry, PruneCounts, RecordQuery, TripInsert, TripRecord};
 pub use vehicles::StoredVehicleType;
 
 /// The embedded store when no URL is given (relative to the working directory).

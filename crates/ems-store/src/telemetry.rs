@@ -40,12 +40,14 @@ pub struct PlanLogEntry {
     pub latency_ms: f64,
 }
 
-/// Which plan-log entries to read: newest first.
+/// Which plan-log entries or trip reports to read, newest first.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct PlanQuery {
+pub struct RecordQuery {
+    /// Only this bus's.
     pub bus_id: Option<String>,
-    /// Only entries issued at or after this time, ms.
+    /// Only those from this time on (a plan's issue time, a trip report's arrival), ms.
     pub since_ms: Option<i64>,
+    /// Most records returned.
     pub limit: u32,
 }
 
@@ -77,14 +79,6 @@ pub enum TripInsert {
     Created,
     /// The same report was stored before (a retry): nothing changed.
     Duplicate,
-}
-
-/// Which trip reports to read: newest first.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct TripQuery {
-    pub bus_id: Option<String>,
-    pub since_ms: Option<i64>,
-    pub limit: u32,
 }
 
 /// Rows removed by a prune.
@@ -225,7 +219,7 @@ impl Store {
     }
 
     /// Plan-log entries matching `q`, newest first.
-    pub async fn plans(&self, q: &PlanQuery) -> Result<Vec<PlanLogEntry>, StoreError> {
+    pub async fn plans(&self, q: &RecordQuery) -> Result<Vec<PlanLogEntry>, StoreError> {
         let base = format!("SELECT {PLAN_COLUMNS} FROM plan_log");
         let (sql, args) = filtered(&base, "issued_at_ms", &q.bus_id, q.since_ms, q.limit)?;
         let rows = sqlx::query_with(AssertSqlSafe(sql), args)
@@ -281,7 +275,7 @@ impl Store {
     }
 
     /// Trip reports matching `q`, newest first.
-    pub async fn trips(&self, q: &TripQuery) -> Result<Vec<TripRecord>, StoreError> {
+    pub async fn trips(&self, q: &RecordQuery) -> Result<Vec<TripRecord>, StoreError> {
         let base = format!("SELECT {TRIP_COLUMNS} FROM trip_reports");
         let (sql, args) = filtered(&base, "received_at_ms", &q.bus_id, q.since_ms, q.limit)?;
         let rows = sqlx::query_with(AssertSqlSafe(sql), args)

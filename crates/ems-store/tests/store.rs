@@ -5,8 +5,8 @@
 
 use ems_store::scratch::ScratchDatabase;
 use ems_store::{
-    Limits, NewModel, PlanLogEntry, PlanQuery, RouteProfile, RouteSource, Store, StoreError,
-    TripInsert, TripQuery, TripRecord,
+    Limits, NewModel, PlanLogEntry, RecordQuery, RouteProfile, RouteSource, Store, StoreError,
+    TripInsert, TripRecord,
 };
 
 fn profile(speeds: &[f64]) -> RouteProfile {
@@ -198,10 +198,10 @@ both_backends! {
         store.append_plans(&batch).await.unwrap();
         // A batch re-sent after a failed acknowledgement does not double anything.
         store.append_plans(&batch[..10]).await.unwrap();
-        let all = store.plans(&PlanQuery { limit: 1000, ..Default::default() }).await.unwrap();
+        let all = store.plans(&RecordQuery { limit: 1000, ..Default::default() }).await.unwrap();
         assert_eq!(all.len(), 50);
         assert_eq!(all[0], batch[49]);
-        let a = store.plans(&PlanQuery { bus_id: Some("bus-a".into()), since_ms: Some(1_020), limit: 5 }).await.unwrap();
+        let a = store.plans(&RecordQuery { bus_id: Some("bus-a".into()), since_ms: Some(1_020), limit: 5 }).await.unwrap();
         assert_eq!(a.iter().map(|p| p.plan_id.as_str()).collect::<Vec<_>>(), ["bus-a-29", "bus-a-28", "bus-a-27", "bus-a-26", "bus-a-25"]);
         assert_eq!(a[1].rule_slope, Some(0.9));
         assert_eq!(a[0].rule_slope, None);
@@ -214,9 +214,9 @@ both_backends! {
         assert_eq!(store.put_trip(&trip("bus-b", "t1", 12, 3.5)).await.unwrap(), TripInsert::Created);
         let e = store.put_trip(&trip("bus-a", "t1", 13, 9.9)).await.unwrap_err();
         assert!(matches!(e, StoreError::Conflict(_)), "{e}");
-        let a = store.trips(&TripQuery { bus_id: Some("bus-a".into()), limit: 10, ..Default::default() }).await.unwrap();
+        let a = store.trips(&RecordQuery { bus_id: Some("bus-a".into()), limit: 10, ..Default::default() }).await.unwrap();
         assert_eq!(a, [trip("bus-a", "t1", 10, 3.5)]);
-        assert_eq!(store.trips(&TripQuery { limit: 10, ..Default::default() }).await.unwrap().len(), 2);
+        assert_eq!(store.trips(&RecordQuery { limit: 10, ..Default::default() }).await.unwrap().len(), 2);
     }
 
     the_prune_removes_old_telemetry_and_superseded_versions_only(db) {
@@ -231,7 +231,7 @@ both_backends! {
         assert_eq!((counts.plans, counts.trips, counts.old_versions), (1, 1, 1));
         assert_eq!(store.route_versions("r").await.unwrap().iter().map(|v| v.version).collect::<Vec<_>>(), [2]);
         assert_eq!(store.route_versions("lonely").await.unwrap().len(), 1, "the newest version stays however old");
-        assert_eq!(store.plans(&PlanQuery { limit: 10, ..Default::default() }).await.unwrap().len(), 1);
+        assert_eq!(store.plans(&RecordQuery { limit: 10, ..Default::default() }).await.unwrap().len(), 1);
     }
 
     two_writers_on_one_database_never_share_a_version(db) {

@@ -796,7 +796,7 @@ pub async fn list_trips(
     let (bus_id, since_ms, limit) = ListQuery::resolve(q)?;
     let rows = s
         .store
-        .trips(&ems_store::TripQuery {
+        .trips(&ems_store::RecordQuery {
             bus_id,
             since_ms,
             limit,
@@ -838,7 +838,7 @@ pub async fn list_plans(
     let (bus_id, since_ms, limit) = ListQuery::resolve(q)?;
     let rows = s
         .store
-        .plans(&ems_store::PlanQuery {
+        .plans(&ems_store::RecordQuery {
             bus_id,
             since_ms,
             limit,

@@ -33,7 +33,7 @@ async fn a_small_fleet_runs_without_errors() {
         .state()
         .unwrap()
         .store
-        .trips(&ems_store::TripQuery {
+        .trips(&ems_store::RecordQuery {
             bus_id: None,
             since_ms: None,
             limit: 1000,
