@@ -1,7 +1,8 @@
 //! Measurements, not assertions on time: the latency of a cached plan and the
 //! plans/s the service sustains with the default DP grid (551 × 201), client and
 //! server in one process on this machine. Run with
-//! `cargo bench -p ems-cloud --bench plan_load` (prints the figures).
+//! `cargo bench -p ems-cloud --bench plan_load` (prints the figures; `-- receding-over
+//! shared-over` runs only those scenarios, see `main`).
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -137,10 +138,136 @@ async fn load_receding_mode_plans_per_second() {
     );
 }
 
-/// Receding mode beyond its capacity with a client deadline: every accepted plan should
-/// come within the deadline, and the refusals at once.
+/// What an open-loop run over capacity saw.
+struct OverCapacity {
+    accepted_ms: Vec<f64>,
+    refused_ms: Vec<f64>,
+    /// 503s without a `Retry-After` header.
+    without_retry_after: usize,
+    /// Admitted, then not answered by their deadline: dropped in the queue (a 503 after
+    /// the wait, receding) or timed out waiting for the solve (504).
+    dropped_late: usize,
+    wall_s: f64,
+    /// The service's own count of refusals, and of those answered within 5 ms of the
+    /// parsed request (`ems_plan_refusal_seconds`).
+    server_refusals: (u64, u64),
+}
+
+/// The count and the ≤ 5 ms bucket of `ems_plan_refusal_seconds`.
+fn server_refusals(metrics: &str) -> (u64, u64) {
+    let value = |prefix: &str| {
+        metrics
+            .lines()
+            .find(|l| l.starts_with(prefix))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse::<f64>().ok())
+            .map_or(0, |v| v as u64)
+    };
+    (
+        value("ems_plan_refusal_seconds_count"),
+        value("ems_plan_refusal_seconds_bucket{le=\"0.005\"}"),
+    )
+}
+
+const OVER_DEADLINE_MS: u64 = 1000;
+
+/// Sends `arrivals` requests at `offered` per second, open loop (an arrival does not wait for
+/// earlier answers, as a fleet's buses do not), each with the deadline header.
+async fn open_loop(
+    srv: &Arc<TestServer>,
+    arrivals: usize,
+    offered: f64,
+    request: impl Fn(usize) -> serde_json::Value,
+) -> OverCapacity {
+    let t0 = Instant::now();
+    let mut tasks = Vec::new();
+    for n in 0..arrivals {
+        tokio::time::sleep_until((t0 + Duration::from_secs_f64(n as f64 / offered)).into()).await;
+        let (srv, req) = (srv.clone(), request(n));
+        tasks.push(tokio::spawn(async move {
+            let t = Instant::now();
+            let (status, headers, body) = srv
+                .post_with_deadline("/v1/plan", &req, &OVER_DEADLINE_MS.to_string())
+                .await;
+            // A 503 after waiting in the queue is a late drop, not a refusal at once.
+            let late = status == 504
+                || (status == 503 && body.to_string().contains("before a DP worker was free"));
+            (
+                status,
+                late,
+                t.elapsed().as_secs_f64() * 1e3,
+                headers.contains_key("retry-after"),
+            )
+        }));
+    }
+    let mut out = OverCapacity {
+        accepted_ms: Vec::new(),
+        refused_ms: Vec::new(),
+        without_retry_after: 0,
+        dropped_late: 0,
+        wall_s: 0.0,
+        server_refusals: (0, 0),
+    };
+    for t in tasks {
+        let (status, late, ms, retry_after) = t.await.unwrap();
+        match status {
+            _ if late => out.dropped_late += 1,
+            200 => out.accepted_ms.push(ms),
+            503 => {
+                out.refused_ms.push(ms);
+                out.without_retry_after += usize::from(!retry_after);
+            }
+            other => panic!("status {other}"),
+        }
+    }
+    out.wall_s = t0.elapsed().as_secs_f64();
+    out.server_refusals = server_refusals(&srv.metrics_text().await);
+    out.accepted_ms.sort_by(f64::total_cmp);
+    out.refused_ms.sort_by(f64::total_cmp);
+    out
+}
+
+impl OverCapacity {
+    fn print(&self, what: &str, capacity: f64, solve_ms: f64, offered: f64) {
+        let (ok, refused) = (&self.accepted_ms, &self.refused_ms);
+        let late = ok
+            .iter()
+            .filter(|&&ms| ms > OVER_DEADLINE_MS as f64)
+            .count();
+        println!(
+            "{what}: capacity {capacity:.1} solves/s (solve p50 {solve_ms:.0} ms), offered {offered:.1}/s open loop, deadline {OVER_DEADLINE_MS} ms, {} requests in {:.1} s: {} accepted (p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms, {late} past the deadline, {} late in the queue); {} refused (as the client saw them: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, {} over 5 ms, {} without Retry-After; the service answered {} of its {} refusals within 5 ms)",
+            ok.len() + refused.len() + self.dropped_late,
+            self.wall_s,
+            ok.len(),
+            percentile(ok, 0.5),
+            percentile(ok, 0.99),
+            percentile(ok, 1.0),
+            self.dropped_late,
+            refused.len(),
+            percentile(refused, 0.5),
+            percentile(refused, 0.99),
+            percentile(refused, 1.0),
+            refused.iter().filter(|&&ms| ms > 5.0).count(),
+            self.without_retry_after,
+            self.server_refusals.1,
+            self.server_refusals.0,
+        );
+    }
+}
+
+/// The pool's capacity, solves/s: its workers over the median of `solve_ms`.
+fn capacity(srv: &TestServer, solve_ms: &mut [f64]) -> (f64, f64) {
+    solve_ms.sort_by(f64::total_cmp);
+    let median = percentile(solve_ms, 0.5);
+    (
+        srv.state.config.worker_threads() as f64 * 1e3 / median,
+        median,
+    )
+}
+
+/// Receding mode (a DP per request) at twice its capacity, open loop, with the bus's
+/// deadline: every accepted plan should come within the deadline, the rest at once.
 async fn receding_mode_over_capacity_with_a_deadline() {
-    const DEADLINE_MS: u64 = 1000;
     let srv = Arc::new(
         TestServer::start(Config {
             planning: PlanningMode::Receding,
@@ -148,67 +275,94 @@ async fn receding_mode_over_capacity_with_a_deadline() {
         })
         .await,
     );
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let mut tasks = Vec::new();
-    for c in 0..32usize {
-        let srv = srv.clone();
-        tasks.push(tokio::spawn(async move {
-            let (mut ok, mut refused) = (Vec::new(), Vec::new());
-            let mut i = 0usize;
-            while Instant::now() < deadline && i < 100_000 {
-                let req = plan_request(&format!("bus-{c}"), ((c * 37 + i * 60) % 1300) as f64, 0.7);
-                let t = Instant::now();
-                let (status, _, _) = srv
-                    .post_with_deadline("/v1/plan", &req, &DEADLINE_MS.to_string())
-                    .await;
-                let ms = t.elapsed().as_secs_f64() * 1e3;
-                match status {
-                    200 => ok.push(ms),
-                    503 => {
-                        refused.push(ms);
-                        // A bus would wait Retry-After; a short pause keeps the pressure on.
-                        tokio::time::sleep(Duration::from_millis(20)).await;
-                    }
-                    other => panic!("status {other}"),
-                }
-                i += 1;
-            }
-            (ok, refused)
-        }));
+    // Positions whose horizon is the full 1200 s, so every solve costs what the warm-up's did.
+    let request = |n: usize| plan_request(&format!("bus-{n}"), ((n * 7) % 100) as f64, 0.7);
+    let mut solve_ms = Vec::new();
+    for n in 0..4 {
+        let (status, _, v) = srv.post("/v1/plan", &request(n)).await;
+        assert_eq!(status, 200, "{v}");
+        solve_ms.push(v["solver"]["solve_ms"].as_f64().expect("solve_ms"));
     }
-    let (mut ok, mut refused) = (Vec::new(), Vec::new());
-    for t in tasks {
-        let (o, r) = t.await.unwrap();
-        ok.extend(o);
-        refused.extend(r);
+    let (capacity, median) = capacity(&srv, &mut solve_ms);
+    let offered = 2.0 * capacity;
+    let run = open_loop(&srv, (offered * 5.0) as usize, offered, |n| request(4 + n)).await;
+    run.print("receding at 2x", capacity, median, offered);
+}
+
+/// Shared mode beyond its capacity. A cached plan needs no solve, so shared mode's limit is
+/// where every request needs a *new* table: a cold start over many routes (a restart, a
+/// timetable change, a new model). Each request here asks for a condition nobody has asked
+/// for — a fresh (route, SOC_sc target) pair, so there is no neighbouring table to answer
+/// from — at twice the rate the pool can solve them, open loop. Every accepted plan should
+/// come within the deadline, the rest at once.
+async fn shared_mode_cold_routes_over_capacity() {
+    const ROUTES: usize = 64;
+    const TARGETS: usize = 8;
+    let dir = tempfile::tempdir().expect("temporary routes dir");
+    let cycle = hess_model::DriveCycle::synthetic(&hess_model::SyntheticCycleParams::default())
+        .expect("the default synthetic cycle");
+    let mut csv = String::from("time_s,speed_mps,grade_rad\n");
+    for (k, (v, g)) in cycle.speed_mps().iter().zip(cycle.grade_rad()).enumerate() {
+        csv.push_str(&format!("{k},{v},{g}\n"));
     }
-    ok.sort_by(f64::total_cmp);
-    refused.sort_by(f64::total_cmp);
-    let late = ok.iter().filter(|&&ms| ms > DEADLINE_MS as f64).count();
-    println!(
-        "receding, 32 clients, deadline {DEADLINE_MS} ms, 5 s: {} accepted (p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms, {late} past the deadline); {} refused (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
-        ok.len(),
-        percentile(&ok, 0.5),
-        percentile(&ok, 0.99),
-        percentile(&ok, 1.0),
-        refused.len(),
-        percentile(&refused, 0.5),
-        percentile(&refused, 0.99),
-        percentile(&refused, 1.0),
+    for r in 0..ROUTES {
+        std::fs::write(dir.path().join(format!("cold-{r}.csv")), &csv).expect("route file");
+    }
+    let srv = Arc::new(
+        TestServer::start(Config {
+            routes_dir: Some(dir.path().to_path_buf()),
+            ..default_grid()
+        })
+        .await,
     );
+    let request = |k: usize| {
+        let mut req = plan_request(&format!("bus-{k}"), 0.0, 0.8);
+        req["route_id"] = format!("cold-{}", k % ROUTES).into();
+        // Target bucket centres (0.05 wide above 0.6): one table each.
+        req["soc_sc_target"] = (0.625 + 0.05 * (k / ROUTES % TARGETS) as f64).into();
+        req
+    };
+    let mut solve_ms = Vec::new();
+    for k in 0..4 {
+        let (status, _, v) = srv.post("/v1/plan", &request(k)).await;
+        assert_eq!(status, 200, "{v}");
+        solve_ms.push(v["solver"]["solve_ms"].as_f64().expect("solve_ms"));
+    }
+    let (capacity, median) = capacity(&srv, &mut solve_ms);
+    let offered = 2.0 * capacity;
+    let arrivals = ((offered * 5.0) as usize).min(ROUTES * TARGETS - 4);
+    let run = open_loop(&srv, arrivals, offered, |n| request(4 + n)).await;
+    run.print("shared at 2x, cold routes", capacity, median, offered);
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; nothing else is accepted.
+    // `cargo bench` passes `--bench`; any other argument names the scenarios to run
+    // (`cached`, `shared`, `receding`, `receding-over`, `shared-over`), default all.
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    let run = |name: &str| only.is_empty() || only.iter().any(|o| o == name);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .expect("tokio runtime");
     rt.block_on(async {
-        cached_plan_latency_with_the_default_grid().await;
-        load_shared_mode_plans_per_second().await;
-        load_receding_mode_plans_per_second().await;
-        receding_mode_over_capacity_with_a_deadline().await;
+        if run("cached") {
+            cached_plan_latency_with_the_default_grid().await;
+        }
+        if run("shared") {
+            load_shared_mode_plans_per_second().await;
+        }
+        if run("receding") {
+            load_receding_mode_plans_per_second().await;
+        }
+        if run("receding-over") {
+            receding_mode_over_capacity_with_a_deadline().await;
+        }
+        if run("shared-over") {
+            shared_mode_cold_routes_over_capacity().await;
+        }
     });
 }

@@ -286,7 +286,12 @@ async fn answer_plan(
     let job = s.plan_job(&req, t0 + Duration::from_millis(ms))?;
     let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(job.clone()))
         .await
-        .map_err(|_| ApiError::deadline(ms))??;
+        .map_err(|_| ApiError::deadline(ms))?
+        .inspect_err(|e| {
+            if e.status == StatusCode::SERVICE_UNAVAILABLE {
+                s.metrics.plan_refusal_s.observe(t0.elapsed().as_secs_f64());
+            }
+        })?;
     let latency_s = t0.elapsed().as_secs_f64();
     s.metrics.plan_latency_s.observe(latency_s);
     s.plan_log.record(plan_log_entry(&job, &resp, latency_s));

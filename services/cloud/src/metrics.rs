@@ -26,6 +26,9 @@ pub struct Metrics {
     pub requests: Family<RequestLabels, Counter>,
     /// Wall time of a successful `POST /v1/plan`, s.
     pub plan_latency_s: Histogram,
+    /// Wall time of a plan request refused with 503 (the deadline admission or the queue
+    /// bound), from the parsed request to the refusal, s: how fast "not now" comes.
+    pub plan_refusal_s: Histogram,
     /// Wall time of one DP backward pass, s.
     pub dp_solve_s: Histogram,
     pub dp_solves: Counter,
@@ -67,9 +70,12 @@ impl Metrics {
         let requests = Family::<RequestLabels, Counter>::default();
         let plan_latency_s = Histogram::new(exponential_buckets(0.0005, 2.0, 16));
         let dp_solve_s = Histogram::new(exponential_buckets(0.001, 2.0, 16));
+        // 0.156 ms to 320 ms; 5 ms (the refusal target) is a bucket bound.
+        let plan_refusal_s = Histogram::new(exponential_buckets(0.000_156_25, 2.0, 12));
         let m = Self {
             requests,
             plan_latency_s,
+            plan_refusal_s,
             dp_solve_s,
             dp_solves: Counter::default(),
             cache_hits: Counter::default(),
@@ -97,6 +103,11 @@ impl Metrics {
             "plan_latency_seconds",
             "Wall time of successful plan requests",
             m.plan_latency_s.clone(),
+        );
+        registry.register(
+            "plan_refusal_seconds",
+            "Wall time of plan requests refused with 503, from the parsed request to the answer",
+            m.plan_refusal_s.clone(),
         );
         registry.register(
             "dp_solve_seconds",

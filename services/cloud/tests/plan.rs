@@ -334,6 +334,8 @@ async fn a_solve_that_would_finish_after_the_deadline_is_refused_at_once() {
     let text = srv.metrics_text().await;
     assert!(text.contains("ems_rejected_deadline_total 1"), "{text}");
     assert!(text.contains("ems_rejected_overload_total 0"), "{text}");
+    // The refusal's own time is measured (how fast "not now" comes).
+    assert!(text.contains("ems_plan_refusal_seconds_count 1"), "{text}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
