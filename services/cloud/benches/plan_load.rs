@@ -179,6 +179,7 @@ async fn open_loop(
     offered: f64,
     request: impl Fn(usize) -> serde_json::Value,
 ) -> OverCapacity {
+    let before = server_refusals(&srv.metrics_text().await);
     let t0 = Instant::now();
     let mut tasks = Vec::new();
     for n in 0..arrivals {
@@ -221,21 +222,23 @@ async fn open_loop(
         }
     }
     out.wall_s = t0.elapsed().as_secs_f64();
-    out.server_refusals = server_refusals(&srv.metrics_text().await);
+    let after = server_refusals(&srv.metrics_text().await);
+    out.server_refusals = (after.0 - before.0, after.1 - before.1);
+
     out.accepted_ms.sort_by(f64::total_cmp);
     out.refused_ms.sort_by(f64::total_cmp);
     out
 }
 
 impl OverCapacity {
-    fn print(&self, what: &str, capacity: f64, solve_ms: f64, offered: f64) {
+    fn print(&self, what: &str, capacity: f64, offered: f64) {
         let (ok, refused) = (&self.accepted_ms, &self.refused_ms);
         let late = ok
             .iter()
             .filter(|&&ms| ms > OVER_DEADLINE_MS as f64)
             .count();
         println!(
-            "{what}: capacity {capacity:.1} solves/s (solve p50 {solve_ms:.0} ms), offered {offered:.1}/s open loop, deadline {OVER_DEADLINE_MS} ms, {} requests in {:.1} s: {} accepted (p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms, {late} past the deadline, {} late in the queue); {} refused (as the client saw them: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, {} over 5 ms, {} without Retry-After; the service answered {} of its {} refusals within 5 ms)",
+            "{what}: capacity {capacity:.1} plans/s (a solve each, saturated closed loop), offered {offered:.1}/s open loop, deadline {OVER_DEADLINE_MS} ms, {} requests in {:.1} s: {} accepted (p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms, {late} past the deadline, {} late in the queue); {} refused (as the client saw them: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, {} over 5 ms, {} without Retry-After; the service answered {} of its {} refusals within 5 ms)",
             ok.len() + refused.len() + self.dropped_late,
             self.wall_s,
             ok.len(),
@@ -255,13 +258,46 @@ impl OverCapacity {
     }
 }
 
-/// The pool's capacity, solves/s: its workers over the median of `solve_ms`.
-fn capacity(srv: &TestServer, solve_ms: &mut [f64]) -> (f64, f64) {
-    solve_ms.sort_by(f64::total_cmp);
-    let median = percentile(solve_ms, 0.5);
+/// The service's capacity for requests that each need a solve, plans/s: a closed loop of
+/// four clients (twice the workers) for 3 s, each request from `request(n)` with `n` from
+/// `first`. Returns the capacity and the next unused `n`. (Solves side by side are slower
+/// than one alone — they share the cores with the HTTP work and each other's memory
+/// traffic — so the capacity is measured at saturation, not from one solve's time.)
+async fn saturated_capacity(
+    srv: &Arc<TestServer>,
+    first: usize,
+    request: impl Fn(usize) -> serde_json::Value + Send + Sync + 'static,
+) -> (f64, usize) {
+    let next = Arc::new(AtomicUsize::new(first));
+    let request = Arc::new(request);
+    let t0 = Instant::now();
+    let stop = t0 + Duration::from_secs(3);
+    let mut tasks = Vec::new();
+    for _ in 0..4 {
+        let (srv, next, request) = (srv.clone(), next.clone(), request.clone());
+        tasks.push(tokio::spawn(async move {
+            let mut done = 0usize;
+            while Instant::now() < stop {
+                let n = next.fetch_add(1, Ordering::Relaxed);
+                let (status, _, v) = srv.post("/v1/plan", &request(n)).await;
+                match status {
+                    200 => done += 1,
+                    // Before the first solve is measured only one that starts at once is
+                    // admitted: wait a little for a worker.
+                    503 => tokio::time::sleep(Duration::from_millis(5)).await,
+                    _ => panic!("{v}"),
+                }
+            }
+            done
+        }));
+    }
+    let mut done = 0;
+    for t in tasks {
+        done += t.await.unwrap();
+    }
     (
-        srv.state.config.worker_threads() as f64 * 1e3 / median,
-        median,
+        done as f64 / t0.elapsed().as_secs_f64(),
+        next.load(Ordering::Relaxed),
     )
 }
 
@@ -275,28 +311,25 @@ async fn receding_mode_over_capacity_with_a_deadline() {
         })
         .await,
     );
-    // Positions whose horizon is the full 1200 s, so every solve costs what the warm-up's did.
+    // Positions whose horizon is the full 1200 s, so every solve costs the same.
     let request = |n: usize| plan_request(&format!("bus-{n}"), ((n * 7) % 100) as f64, 0.7);
-    let mut solve_ms = Vec::new();
-    for n in 0..4 {
-        let (status, _, v) = srv.post("/v1/plan", &request(n)).await;
-        assert_eq!(status, 200, "{v}");
-        solve_ms.push(v["solver"]["solve_ms"].as_f64().expect("solve_ms"));
-    }
-    let (capacity, median) = capacity(&srv, &mut solve_ms);
+    let (capacity, next) = saturated_capacity(&srv, 0, request).await;
     let offered = 2.0 * capacity;
-    let run = open_loop(&srv, (offered * 5.0) as usize, offered, |n| request(4 + n)).await;
-    run.print("receding at 2x", capacity, median, offered);
+    let run = open_loop(&srv, (offered * 5.0) as usize, offered, |n| {
+        request(next + n)
+    })
+    .await;
+    run.print("receding at 2x", capacity, offered);
 }
 
 /// Shared mode beyond its capacity. A cached plan needs no solve, so shared mode's limit is
-/// where every request needs a *new* table: a cold start over many routes (a restart, a
+/// where every request needs a *new* table: a cold start over many routes (128 here: a restart, a
 /// timetable change, a new model). Each request here asks for a condition nobody has asked
 /// for — a fresh (route, SOC_sc target) pair, so there is no neighbouring table to answer
 /// from — at twice the rate the pool can solve them, open loop. Every accepted plan should
 /// come within the deadline, the rest at once.
 async fn shared_mode_cold_routes_over_capacity() {
-    const ROUTES: usize = 64;
+    const ROUTES: usize = 128;
     const TARGETS: usize = 8;
     let dir = tempfile::tempdir().expect("temporary routes dir");
     let cycle = hess_model::DriveCycle::synthetic(&hess_model::SyntheticCycleParams::default())
@@ -322,17 +355,11 @@ async fn shared_mode_cold_routes_over_capacity() {
         req["soc_sc_target"] = (0.625 + 0.05 * (k / ROUTES % TARGETS) as f64).into();
         req
     };
-    let mut solve_ms = Vec::new();
-    for k in 0..4 {
-        let (status, _, v) = srv.post("/v1/plan", &request(k)).await;
-        assert_eq!(status, 200, "{v}");
-        solve_ms.push(v["solver"]["solve_ms"].as_f64().expect("solve_ms"));
-    }
-    let (capacity, median) = capacity(&srv, &mut solve_ms);
+    let (capacity, next) = saturated_capacity(&srv, 0, request).await;
     let offered = 2.0 * capacity;
-    let arrivals = ((offered * 5.0) as usize).min(ROUTES * TARGETS - 4);
-    let run = open_loop(&srv, arrivals, offered, |n| request(4 + n)).await;
-    run.print("shared at 2x, cold routes", capacity, median, offered);
+    let arrivals = ((offered * 5.0) as usize).min(ROUTES * TARGETS - next);
+    let run = open_loop(&srv, arrivals, offered, |n| request(next + n)).await;
+    run.print("shared at 2x, cold routes", capacity, offered);
 }
 
 fn main() {
