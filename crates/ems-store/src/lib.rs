@@ -1,5 +1,6 @@
 //! `ems-store`: the durable state of the fleet planning service — routes (every version),
-//! named vehicle types, PLF models (versioned, one active), the plan log and trip reports —
+//! named vehicle types, PLF models (versioned, one active), the plan log, trip reports and
+//! the observations that come back (boardings, weather, bus loads) —
 //! in an embedded SQLite file or a shared PostgreSQL server.
 //!
 //! One code path serves both: queries go through sqlx's `Any` driver with `$N` placeholders
@@ -22,6 +23,7 @@
 
 mod error;
 mod models;
+mod observations;
 mod routes;
 #[cfg(feature = "scratch")]
 pub mod scratch;
@@ -37,6 +39,7 @@ use sqlx::{AnyPool, Executor};
 
 pub use error::StoreError;
 pub use models::{ModelInfo, NewModel, StoredModel};
+pub use observations::{BoardingObservation, BusLoad, IngestCounts, WeatherObservation};
 pub use routes::{RouteProfile, RouteSource, RouteVersionInfo, StoredRoute};
 pub use telemetry::{PlanLogEntry, PruneCounts, RecordQuery, TripInsert, TripRecord};
 pub use vehicles::StoredVehicleType;
