@@ -112,11 +112,11 @@ fn model(predictor: &str) -> NewModel {
 both_backends! {
     migrations_apply_once_and_reopening_changes_nothing(db) {
         let store = open(&db, Limits::default()).await;
-        assert_eq!(store.applied_migrations().await.unwrap(), [1]);
+        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2]);
         assert!(store.ping().await);
         store.close().await;
         let again = open(&db, Limits::default()).await;
-        assert_eq!(again.applied_migrations().await.unwrap(), [1]);
+        assert_eq!(again.applied_migrations().await.unwrap(), [1, 2]);
     }
 
     route_versions_only_increase_and_an_unchanged_profile_keeps_its_version(db) {
