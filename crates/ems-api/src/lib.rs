@@ -204,6 +204,9 @@ pub enum PlfSource {
     Predicted,
     /// The bus's `observed_plf`.
     Observed,
+    /// The model's prediction corrected by the boardings observed earlier the same day
+    /// (a shrunk ratio of observed to predicted; enabled only where validation showed it helps).
+    Nowcast,
 }
 
 /// Expected cost of following the plan, USD (eq. 16, 28-29). On the wire one flat object:
@@ -336,6 +339,10 @@ pub struct PredictRequest {
     pub route_id: String,
     /// RFC 3339 times with offset (1..=1000); the local hour is what counts.
     pub times: Vec<String>,
+    /// Predict with this registered model version instead of the active one (for comparisons:
+    /// a plain prediction, never a nowcast).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_version: Option<u64>,
 }
 
 /// One predicted PLF.
@@ -346,6 +353,13 @@ pub struct PlfPrediction {
     pub time: String,
     /// Predicted PLF, fraction in [0, 1].
     pub plf: f64,
+    /// `predicted`, or `nowcast` when the day's earlier observed boardings corrected it.
+    #[serde(default = "predicted")]
+    pub plf_source: PlfSource,
+}
+
+fn predicted() -> PlfSource {
+    PlfSource::Predicted
 }
 
 /// `POST /v1/predict` answer.
@@ -356,9 +370,22 @@ pub struct PredictResponse {
     pub route_id: String,
     /// The model that predicted.
     pub model: String,
+    /// Its version (0 for a model the store does not number, e.g. a test's constant).
+    #[serde(default)]
+    pub model_version: u64,
+    /// The model's P_ref, passengers/h: `plf × p_ref` is the predicted hourly boardings
+    /// (absent for a model without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p_ref_passengers_per_hour: Option<f64>,
     /// One per requested time, in order.
     pub predictions: Vec<PlfPrediction>,
 }
+
+mod observations;
+pub use observations::{
+    BoardingRow, ObservationAck, ObservationCounts, ObservationRejection, RejectedRow,
+    RetrainReport, RetrainRequest, WeatherRow,
+};
 
 /// A route as listed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

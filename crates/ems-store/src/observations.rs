@@ -217,27 +217,24 @@ impl Store {
         limit: u32,
     ) -> Result<Vec<BusLoad>, StoreError> {
         type Row = (String, String, i64, String, String, f64, i64);
-        let rows: Vec<Row> = match bus_id {
-            Some(b) => {
-                sqlx::query_as(
+        let rows: Vec<Row> =
+            match bus_id {
+                Some(b) => sqlx::query_as(
                     "SELECT bus_id, date, hour, source, route_id, observed_plf, received_at_ms \
                      FROM bus_loads WHERE bus_id = $1 ORDER BY date, hour, source LIMIT $2",
                 )
                 .bind(b)
                 .bind(i64::from(limit))
                 .fetch_all(&self.read)
-                .await?
-            }
-            None => {
-                sqlx::query_as(
+                .await?,
+                None => sqlx::query_as(
                     "SELECT bus_id, date, hour, source, route_id, observed_plf, received_at_ms \
                      FROM bus_loads ORDER BY date, hour, bus_id, source LIMIT $1",
                 )
                 .bind(i64::from(limit))
                 .fetch_all(&self.read)
-                .await?
-            }
-        };
+                .await?,
+            };
         rows.into_iter()
             .map(
                 |(bus_id, date, hour, source, route_id, observed_plf, received_at_ms)| {

@@ -163,8 +163,8 @@ impl AppState {
             ));
         }
         let predictor = self.predictor().ok_or_else(ApiError::not_ready)?;
-        let predicted = predictor
-            .predict(&route.id, trip_start.naive_local())
+        let (predicted, served_source) = predictor
+            .predict_served(&route.id, trip_start.naive_local())
             .map_err(|e| {
                 ApiError::invalid(
                     "trip_start",
@@ -172,8 +172,13 @@ impl AppState {
                 )
             })?;
         let (plf, plf_source) = match observed {
-            Some(p) => (p, PlfSource::Observed),
-            None => (predicted, PlfSource::Predicted),
+            Some(p) => {
+                let at = trip_start.naive_local()
+                    + chrono::Duration::milliseconds((req.position_s * 1e3) as i64);
+                self.record_bus_load(&req.bus_id, &route.id, at, p, "poll");
+                (p, PlfSource::Observed)
+            }
+            None => (predicted, served_source),
         };
         Ok(PlanJob {
             bus_id: req.bus_id.clone(),
@@ -379,10 +384,25 @@ pub async fn predict(
         .enumerate()
         .map(|(i, t)| parse_time(&format!("times[{i}]"), t))
         .collect::<AppResult<Vec<_>>>()?;
-    let predictor = s.predictor().ok_or_else(ApiError::not_ready)?;
+    let active = s.predictor().ok_or_else(ApiError::not_ready)?;
+    // A named version answers plain predictions (for comparisons); the active model serves.
+    let (predictor, serve): (Arc<dyn crate::predict::PlfPredictor>, bool) = match req.model_version
+    {
+        Some(v) if v != active.version() => (s.model_version(v).await?, false),
+        Some(_) => (active, false),
+        None => (active, true),
+    };
     let mut predictions = Vec::with_capacity(times.len());
     for (i, (text, t)) in req.times.iter().zip(&times).enumerate() {
-        let plf = predictor.predict(&route.id, t.naive_local()).map_err(|e| {
+        let at = t.naive_local();
+        let answer = if serve {
+            predictor.predict_served(&route.id, at)
+        } else {
+            predictor
+                .predict(&route.id, at)
+                .map(|p| (p, PlfSource::Predicted))
+        };
+        let (plf, plf_source) = answer.map_err(|e| {
             ApiError::invalid(
                 &format!("times[{i}]"),
                 format!("cannot predict at {}: {e}", echo(text)),
@@ -391,11 +411,14 @@ pub async fn predict(
         predictions.push(PlfPrediction {
             time: text.clone(),
             plf,
+            plf_source,
         });
     }
     Ok(Json(PredictResponse {
         route_id: route.id.clone(),
         model: predictor.name().to_owned(),
+        model_version: predictor.version(),
+        p_ref_passengers_per_hour: predictor.p_ref_passengers_per_hour(),
         predictions,
     }))
 }
@@ -760,6 +783,12 @@ pub async fn post_trip(
         .put_trip(&record)
         .await
         .map_err(|e| ApiError::from_store(e, Some("trip_id")))?;
+    if let (Some(p), Ok(t)) = (
+        report.observed_plf,
+        DateTime::parse_from_rfc3339(&report.trip_start),
+    ) {
+        s.record_bus_load(&report.bus_id, &report.route_id, t.naive_local(), p, "trip");
+    }
     let created = outcome == TripInsert::Created;
     if created {
         s.metrics.trip_reports.inc();
@@ -1071,6 +1100,10 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
         list_models,
         post_model,
         activate_model,
+        crate::learning::post_retrain,
+        crate::observations::post_boardings,
+        crate::observations::post_weather,
+        crate::observations::get_counts,
         healthz,
         readyz,
         metrics
@@ -1102,6 +1135,14 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
         VehicleTypeDetail,
         ModelSummary,
         ModelList,
+        ems_api::BoardingRow,
+        ems_api::WeatherRow,
+        ems_api::ObservationAck,
+        ems_api::ObservationRejection,
+        ems_api::RejectedRow,
+        ems_api::ObservationCounts,
+        ems_api::RetrainRequest,
+        ems_api::RetrainReport,
         TripReport,
         TripAck,
         StoredTrip,

@@ -250,6 +250,24 @@ impl TableCache {
         self.metrics.cache_bytes.set(inner.bytes as i64);
     }
 
+    /// Drops every table planned with a PLF model other than `version` (the model in use
+    /// changed: no plan will ask for a retired model's key again). Returns how many.
+    pub fn retire_models_except(&self, version: u64) -> usize {
+        let mut inner = self.lock();
+        let (mut freed, mut dropped) = (0, 0);
+        inner.slots.retain(|k, s| {
+            let keep = k.model_version == version;
+            if !keep {
+                freed += s.bytes;
+                dropped += 1;
+            }
+            keep
+        });
+        inner.bytes -= freed;
+        self.metrics.cache_bytes.set(inner.bytes as i64);
+        dropped
+    }
+
     /// Number of tables held (solved or being solved).
     pub fn len(&self) -> usize {
         self.lock().slots.len()
@@ -306,6 +324,28 @@ mod tests {
 
     fn cache(bytes: usize) -> Arc<TableCache> {
         Arc::new(TableCache::new(bytes, Arc::new(Metrics::new())))
+    }
+
+    #[tokio::test]
+    async fn tables_of_retired_models_are_dropped() {
+        let cache = cache(usize::MAX);
+        let mut newer = key(0);
+        newer.model_version = 2;
+        for k in [key(0), key(1), newer.clone()] {
+            cache
+                .get_or_solve(k, || async { Ok(solved()) })
+                .await
+                .unwrap();
+        }
+        assert_eq!(cache.retire_models_except(2), 2);
+        assert_eq!(cache.len(), 1);
+        let again = cache
+            .get_or_solve(newer, || async {
+                panic!("the active model's table is kept")
+            })
+            .await
+            .unwrap();
+        assert!(matches!(again, Lookup::Hit(_)));
     }
 
     #[tokio::test]

@@ -36,6 +36,32 @@ fn parse_planning(text: &str) -> Result<PlanningMode, String> {
     text.parse()
 }
 
+/// `--retrain-every`: `off` (or `0`), or a whole number with a unit `s`, `m`, `h`, `d`.
+pub fn parse_every(text: &str) -> Result<u64, String> {
+    let t = text.trim();
+    if t == "off" || t == "0" {
+        return Ok(0);
+    }
+    let (digits, unit) = t.split_at(t.find(|c: char| !c.is_ascii_digit()).unwrap_or(t.len()));
+    let n: u64 = digits
+        .parse()
+        .map_err(|_| format!("`{t}`: expected e.g. 1d, 6h, 30m, 3600s or off"))?;
+    let scale = match unit {
+        "s" => 1,
+        "m" => 60,
+        "h" => 3600,
+        "d" => 86_400,
+        _ => {
+            return Err(format!(
+                "`{t}`: the unit must be s, m, h or d (e.g. 1d), or off"
+            ))
+        }
+    };
+    n.checked_mul(scale)
+        .filter(|s| *s > 0)
+        .ok_or_else(|| format!("`{t}`: out of range"))
+}
+
 /// Which PLF learner to train at start when no saved model is given.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -80,6 +106,15 @@ pub struct Config {
     pub model: Option<PathBuf>,
     /// Learner trained at start when `model` is not given.
     pub plf_kind: PlfKind,
+    /// Train the start model on the data up to and including this date only (`None`: all);
+    /// later boardings and weather of `data_dir` are not read (a replay posts them).
+    pub train_to: Option<chrono::NaiveDate>,
+    /// Retrain on the base history plus everything ingested every this many seconds
+    /// (`--retrain-every 1d`, `6h`, `off`); 0 = only on demand.
+    pub retrain_every_s: u64,
+    /// Nowcast shrinkage k in [0, 1] forced for every model; `None`: chosen per model by
+    /// time-ordered validation (and off where it does not help).
+    pub nowcast_shrink: Option<f64>,
     /// DP SOC_sc grid points (551 = 0.1 % over 45-100 %).
     pub soc_sc_points: usize,
     /// DP supercapacitor power levels (odd).
@@ -164,6 +199,9 @@ impl Default for Config {
             routes_dir: None,
             model: None,
             plf_kind: PlfKind::Gbdt,
+            train_to: None,
+            retrain_every_s: 86_400,
+            nowcast_shrink: None,
             soc_sc_points: 551,
             control_levels: 201,
             cache_mb: 512,
@@ -225,6 +263,12 @@ impl Config {
             .validate()
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         anyhow::ensure!(self.retain_days >= 1, "retain_days must be >= 1");
+        if let Some(k) = self.nowcast_shrink {
+            anyhow::ensure!(
+                k.is_finite() && (0.0..=1.0).contains(&k),
+                "nowcast_shrink {k} must be in [0, 1]"
+            );
+        }
         anyhow::ensure!(self.max_routes >= 1, "max_routes must be >= 1");
         anyhow::ensure!(self.max_connections >= 1, "max_connections must be >= 1");
         anyhow::ensure!(self.plan_log_queue >= 1, "plan_log_queue must be >= 1");
@@ -333,6 +377,15 @@ pub struct Args {
     /// Learner trained at start when --model is not given [default: gbdt].
     #[arg(long, env = "EMS_PLF_KIND", value_enum)]
     pub plf_kind: Option<PlfKind>,
+    /// Train the start model on --data-dir up to this date (YYYY-MM-DD) only; later rows are not read [default: all].
+    #[arg(long, env = "EMS_TRAIN_TO")]
+    pub train_to: Option<chrono::NaiveDate>,
+    /// Retrain on the history plus everything ingested this often: 1d, 6h, 30m, or off [default: 1d].
+    #[arg(long, env = "EMS_RETRAIN_EVERY", value_parser = parse_every)]
+    pub retrain_every: Option<u64>,
+    /// Force the nowcast shrinkage k in [0, 1] (0 = off) [default: chosen per model by validation].
+    #[arg(long, env = "EMS_NOWCAST_SHRINK")]
+    pub nowcast_shrink: Option<f64>,
     /// DP SOC_sc grid points [default: 551].
     #[arg(long, env = "EMS_SOC_SC_POINTS")]
     pub soc_sc_points: Option<usize>,
@@ -475,6 +528,15 @@ impl Args {
             max_connections,
             log_format
         );
+        if let Some(d) = self.train_to {
+            c.train_to = Some(d);
+        }
+        if let Some(s) = self.retrain_every {
+            c.retrain_every_s = s;
+        }
+        if let Some(k) = self.nowcast_shrink {
+            c.nowcast_shrink = Some(k);
+        }
         if let Some(url) = &self.database_url {
             c.database_url.clone_from(url);
         }
@@ -552,6 +614,17 @@ mod tests {
             (c.cache_mb, c.queue_bound, c.planning),
             (7, 5, PlanningMode::Receding)
         );
+    }
+
+    #[test]
+    fn retrain_periods_parse_with_units() {
+        assert_eq!(parse_every("1d"), Ok(86_400));
+        assert_eq!(parse_every("6h"), Ok(21_600));
+        assert_eq!(parse_every("30m"), Ok(1_800));
+        assert_eq!(parse_every("off"), Ok(0));
+        assert!(parse_every("1w").unwrap_err().contains("unit"));
+        assert!(parse_every("d").is_err());
+        assert!(parse_every("12").is_err());
     }
 
     #[test]

@@ -15,6 +15,11 @@
 //! plan log ([`planlog`], best effort, written in batches off the request path) and trip
 //! reports (acknowledged once durable).
 //!
+//! The loop back from the fleet: operators post hourly boardings and weather, buses their
+//! measured loads ([`observations`]); the model retrains on them on a schedule and on demand,
+//! a candidate replaces the active model only if it is not worse on recent days, and the
+//! current day's predictions may be nowcast from its earlier hours ([`learning`]).
+//!
 //! Modules: [`config`] (flags, `EMS_*` env, TOML), [`auth`] (bearer tokens and roles),
 //! [`server`] (state, router and layers, accept loop, bounded graceful shutdown), [`api`]
 //! (handlers, validation, OpenAPI), [`error`] (the JSON error body), [`metrics`]
@@ -26,8 +31,10 @@ pub mod auth;
 pub mod cache;
 pub mod config;
 pub mod error;
+pub mod learning;
 pub mod metrics;
 pub mod models;
+pub mod observations;
 pub mod planlog;
 pub mod planner;
 pub mod predict;

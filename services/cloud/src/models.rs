@@ -30,18 +30,30 @@ impl AppState {
             .cloned()
     }
 
-    fn install(&self, predictor: plf::Predictor, data: Arc<plf::Dataset>, info: &ModelInfo) {
+    pub(crate) fn install(
+        &self,
+        predictor: plf::Predictor,
+        data: Arc<plf::Dataset>,
+        info: &ModelInfo,
+    ) {
         tracing::info!(version = info.version, model = %info.name, "PLF model in use");
-        self.set_predictor(Arc::new(PlfModel::new(
-            predictor,
-            data,
-            info.name.clone(),
-            info.version,
-        )));
+        let shrink = self.nowcast_shrink(&info.metrics);
+        self.set_predictor(Arc::new(
+            PlfModel::new(predictor, data, info.name.clone(), info.version)
+                .with_live(self.learning.live.clone())
+                .with_nowcast(shrink),
+        ));
     }
 
-    /// Prepares the model plans are made with (see the module doc) and installs it.
+    /// Prepares the model plans are made with (see the module doc), installs it and loads
+    /// the observations ingested before (the live dataset).
     pub async fn train_predictor(self: &Arc<Self>) -> anyhow::Result<()> {
+        self.prepare_predictor().await?;
+        self.refresh_live().await?;
+        Ok(())
+    }
+
+    async fn prepare_predictor(self: &Arc<Self>) -> anyhow::Result<()> {
         let t0 = Instant::now();
         let config = self.config.clone();
         let plan =

@@ -28,7 +28,24 @@ pub trait PlfPredictor: Send + Sync + 'static {
     fn version(&self) -> u64;
     /// PLF fraction in [0, 1] on `route_id` at the local time `at`.
     fn predict(&self, route_id: &str, at: NaiveDateTime) -> anyhow::Result<f64>;
+    /// The served prediction: [`PlfPredictor::predict`], or a nowcast from the day's earlier
+    /// observed hours where that is enabled (never from the hour's own observation).
+    fn predict_served(
+        &self,
+        route_id: &str,
+        at: NaiveDateTime,
+    ) -> anyhow::Result<(f64, ems_api::PlfSource)> {
+        Ok((self.predict(route_id, at)?, ems_api::PlfSource::Predicted))
+    }
+    /// The model's P_ref (passengers/h per unit PLF), when it has one.
+    fn p_ref_passengers_per_hour(&self) -> Option<f64> {
+        None
+    }
 }
+
+/// The dataset that describes the days as the service knows them now: the base history plus
+/// every ingested weather record and boardings row (replaced whole after each ingest).
+pub type LiveData = std::sync::Arc<std::sync::RwLock<Option<std::sync::Arc<plf::Dataset>>>>;
 
 /// A fixed PLF for every hour (tests, and a fallback name for demos).
 #[derive(Debug, Clone)]
@@ -55,6 +72,25 @@ pub struct PlfModel {
     data: std::sync::Arc<plf::Dataset>,
     name: String,
     version: u64,
+    /// When set, day conditions and the day's observed boardings come from here.
+    live: Option<LiveData>,
+    /// Nowcast shrinkage k in [0, 1]: 0 = off (see [`nowcast`]).
+    nowcast_shrink: f64,
+}
+
+/// The same-day correction: with `r` the ratio of observed to predicted boardings over the
+/// day's service hours before the predicted one, the nowcast is `predicted · (1 + k (r − 1))`.
+/// `earlier` holds (observed, predicted) PLF pairs of hours strictly before the predicted
+/// hour: the hour's own observation is never an input. `None` without earlier hours.
+pub fn nowcast(predicted: f64, earlier: &[(f64, f64)], shrink: f64) -> Option<f64> {
+    let (obs, pred) = earlier
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (o, p)| (a + o, b + p));
+    if earlier.is_empty() || pred <= 1e-9 {
+        return None;
+    }
+    let ratio = obs / pred;
+    Some((predicted * (1.0 + shrink * (ratio - 1.0))).clamp(0.0, 1.0))
 }
 
 /// The model the configuration asks for, before training: its data and its name (the store
@@ -89,6 +125,10 @@ impl TrainingPlan {
                 plf::Dataset::load_dir(dir, config.line).map_err(|e| anyhow::anyhow!("{e}"))?
             }
             None => plf::synthetic_dataset(),
+        };
+        let data = match config.train_to {
+            Some(to) => truncate(&data, to)?,
+            None => data,
         };
         let (first, last) = data
             .boardings()
@@ -152,6 +192,9 @@ impl TrainingPlan {
                 );
                 metrics.insert("holdout_hours".to_owned(), truth.len() as f64);
             }
+            let nowcast =
+                crate::learning::nowcast_for(&self.data, self.last, self.kind, Some(&holdout))?;
+            crate::learning::nowcast_metrics(nowcast, &mut metrics);
         }
         metrics.insert("train_rows".to_owned(), predictor.train_rows as f64);
         Ok((predictor, metrics))
@@ -173,6 +216,31 @@ impl TrainingPlan {
             predictor: predictor.to_json(),
         }
     }
+}
+
+/// `data` without any boardings or weather after `to` (the calendar is kept whole: it is
+/// known in advance): what a service trained to `to` may have seen.
+pub fn truncate(data: &plf::Dataset, to: NaiveDate) -> anyhow::Result<plf::Dataset> {
+    let mut boardings = plf::Boardings::new();
+    for r in data.boardings().iter().filter(|r| r.date <= to) {
+        boardings.insert(r.date, r.hour, r.passengers);
+    }
+    anyhow::ensure!(
+        !boardings.is_empty(),
+        "train_to {to}: the data has no boardings on or before that date"
+    );
+    let mut weather = plf::WeatherTable::default();
+    for (d, w) in data.weather().iter().filter(|(d, _)| *d <= to) {
+        weather.insert(d, *w);
+    }
+    plf::Dataset::new(
+        data.line,
+        data.source.clone(),
+        boardings,
+        weather,
+        data.calendar().clone(),
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// The store's record of a predictor loaded from a file or uploaded: its range and no
@@ -207,7 +275,48 @@ impl PlfModel {
             data,
             name,
             version,
+            live: None,
+            nowcast_shrink: 0.0,
         }
+    }
+
+    /// Reads day conditions and observed boardings from `live` (falling back to the base data).
+    pub fn with_live(mut self, live: LiveData) -> Self {
+        self.live = Some(live);
+        self
+    }
+
+    /// Enables the nowcast with shrinkage `k` (0 disables it).
+    pub fn with_nowcast(mut self, k: f64) -> Self {
+        self.nowcast_shrink = if k.is_finite() {
+            k.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        self
+    }
+
+    /// The trained predictor.
+    pub fn predictor(&self) -> &plf::Predictor {
+        &self.predictor
+    }
+
+    /// The dataset in use now (live if set and loaded, else the base).
+    fn current(&self) -> std::sync::Arc<plf::Dataset> {
+        self.live
+            .as_ref()
+            .and_then(|l| l.read().unwrap_or_else(|e| e.into_inner()).clone())
+            .unwrap_or_else(|| self.data.clone())
+    }
+
+    /// The model's plain PLF for a service hour of `date` under `day`'s conditions.
+    fn plain(&self, date: NaiveDate, hour: u8, day: &plf::DayConditions) -> anyhow::Result<f64> {
+        let plf = self
+            .predictor
+            .predict(date, hour, day)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        anyhow::ensure!(plf.is_finite(), "the model predicted a non-finite PLF");
+        Ok(plf.clamp(0.0, 1.0))
     }
 
     /// Loads a saved predictor file.
@@ -218,38 +327,47 @@ impl PlfModel {
 
     /// Day conditions of `date`: from the data, else a climatological stand-in.
     fn conditions(&self, date: NaiveDate) -> anyhow::Result<plf::DayConditions> {
-        if let Ok(c) = plf::DayConditions::from_dataset(&self.data, date) {
-            return Ok(c);
-        }
-        let weather = self.data.weather();
-        let (_, last) = weather
-            .iter()
-            .map(|(d, _)| d)
-            .fold(None, |acc: Option<(NaiveDate, NaiveDate)>, d| {
-                Some(acc.map_or((d, d), |(a, b)| (a.min(d), b.max(d))))
-            })
-            .context("the dataset has no weather")?;
-        // The latest covered year's same month and day (29 Feb falls back to 28 Feb), else the last day.
-        let mut stand_in = None;
-        for year in (last.year() - 50..=last.year()).rev() {
-            let d = NaiveDate::from_ymd_opt(year, date.month(), date.day())
-                .or_else(|| NaiveDate::from_ymd_opt(year, date.month(), 28));
-            if let Some(w) = d.and_then(|d| weather.get(d)) {
-                stand_in = Some(*w);
-                break;
-            }
-        }
-        let w = match stand_in {
-            Some(w) => w,
-            None => *weather
-                .get(last)
-                .context("the dataset's last weather row")?,
-        };
-        Ok(plf::DayConditions {
-            day_type: plf::synth::day_type(date),
-            weather: w,
-        })
+        conditions_in(&self.current(), date)
     }
+}
+
+/// Day conditions of `date` in `data`: its weather and calendar, else a climatological
+/// stand-in (see the module doc).
+pub fn conditions_in(data: &plf::Dataset, date: NaiveDate) -> anyhow::Result<plf::DayConditions> {
+    if let Ok(c) = plf::DayConditions::from_dataset(data, date) {
+        return Ok(c);
+    }
+    let weather = data.weather();
+    let (_, last) = weather
+        .iter()
+        .map(|(d, _)| d)
+        .fold(None, |acc: Option<(NaiveDate, NaiveDate)>, d| {
+            Some(acc.map_or((d, d), |(a, b)| (a.min(d), b.max(d))))
+        })
+        .context("the dataset has no weather")?;
+    // The latest covered year's same month and day (29 Feb falls back to 28 Feb), else the last day.
+    let mut stand_in = None;
+    for year in (last.year() - 50..=last.year()).rev() {
+        let d = NaiveDate::from_ymd_opt(year, date.month(), date.day())
+            .or_else(|| NaiveDate::from_ymd_opt(year, date.month(), 28));
+        if let Some(w) = d.and_then(|d| weather.get(d)) {
+            stand_in = Some(*w);
+            break;
+        }
+    }
+    let w = match stand_in {
+        Some(w) => w,
+        None => *weather
+            .get(last)
+            .context("the dataset's last weather row")?,
+    };
+    Ok(plf::DayConditions {
+        day_type: data
+            .calendar()
+            .get(date)
+            .unwrap_or_else(|| plf::synth::day_type(date)),
+        weather: w,
+    })
 }
 
 impl PlfPredictor for PlfModel {
@@ -264,11 +382,41 @@ impl PlfPredictor for PlfModel {
         let c = &self.predictor.cleaning;
         let hour = (at.hour() as u8).clamp(c.first_service_hour, c.last_service_hour);
         let day = self.conditions(date)?;
-        let plf = self
-            .predictor
-            .predict(date, hour, &day)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        anyhow::ensure!(plf.is_finite(), "the model predicted a non-finite PLF");
-        Ok(plf.clamp(0.0, 1.0))
+        self.plain(date, hour, &day)
+    }
+
+    fn predict_served(
+        &self,
+        _route_id: &str,
+        at: NaiveDateTime,
+    ) -> anyhow::Result<(f64, ems_api::PlfSource)> {
+        let date = at.date();
+        let c = &self.predictor.cleaning;
+        let hour = (at.hour() as u8).clamp(c.first_service_hour, c.last_service_hour);
+        let data = self.current();
+        let day = conditions_in(&data, date)?;
+        let predicted = self.plain(date, hour, &day)?;
+        if self.nowcast_shrink <= 0.0 {
+            return Ok((predicted, ems_api::PlfSource::Predicted));
+        }
+        // Only the hours that ended before the predicted one: `h < hour`.
+        let mut earlier = Vec::new();
+        for (h, count) in data.boardings().day(date) {
+            if h >= hour || !c.is_service_hour(h) {
+                continue;
+            }
+            earlier.push((
+                self.predictor.scale.to_plf(count),
+                self.plain(date, h, &day)?,
+            ));
+        }
+        Ok(match nowcast(predicted, &earlier, self.nowcast_shrink) {
+            Some(p) => (p, ems_api::PlfSource::Nowcast),
+            None => (predicted, ems_api::PlfSource::Predicted),
+        })
+    }
+
+    fn p_ref_passengers_per_hour(&self) -> Option<f64> {
+        Some(self.predictor.scale.p_ref_passengers_per_hour)
     }
 }

@@ -45,6 +45,7 @@ use crate::planner::Planner;
 use crate::predict::PlfPredictor;
 use crate::routes::RouteCatalog;
 use crate::vehicles::VehicleCatalog;
+use crate::{learning, observations};
 
 /// How often the service looks for routes another replica wrote.
 const ROUTE_REFRESH: Duration = Duration::from_secs(10);
@@ -68,6 +69,8 @@ pub struct AppState {
     predictor: RwLock<Option<Arc<dyn PlfPredictor>>>,
     /// The dataset that describes the days (weather, calendar), loaded once.
     pub(crate) dataset: OnceCell<Arc<plf::Dataset>>,
+    /// The vehicle-to-cloud loop: live observations, retraining ([`crate::learning`]).
+    pub learning: crate::learning::Learning,
 }
 
 impl AppState {
@@ -101,6 +104,7 @@ impl AppState {
             plan_log,
             predictor: RwLock::new(None),
             dataset: OnceCell::new(),
+            learning: crate::learning::Learning::default(),
         }))
     }
 
@@ -231,6 +235,13 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .route("/v1/predict", post(api::predict))
         .route("/v1/trips", post(api::post_trip))
         .route_layer(group(Access::FLEET));
+    let ingest = Router::new()
+        .route(
+            "/v1/observations/boardings",
+            post(observations::post_boardings),
+        )
+        .route("/v1/observations/weather", post(observations::post_weather))
+        .route_layer(group(Access::FLEET));
     let catalogue = Router::new()
         .route("/v1/routes", get(api::list_routes))
         .route("/v1/routes/{id}", get(api::get_route))
@@ -242,6 +253,7 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .route("/v1/trips", get(api::list_trips))
         .route("/v1/plans", get(api::list_plans))
         .route("/v1/models", get(api::list_models))
+        .route("/v1/observations", get(observations::get_counts))
         .route("/metrics", get(api::metrics))
         .route_layer(group(Access::OBSERVE));
     let admin = Router::new()
@@ -249,6 +261,7 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .route("/v1/vehicle-types/{name}", put(api::put_vehicle_type))
         .route("/v1/models", post(api::post_model))
         .route("/v1/models/{version}/activate", post(api::activate_model))
+        .route("/v1/models/retrain", post(learning::post_retrain))
         .route_layer(group(Access::ADMIN));
     let open = Router::new()
         .route("/healthz", get(api::healthz))
@@ -257,6 +270,7 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
     let body_timeout = Duration::from_secs_f64(config.body_timeout_s);
     Router::new()
         .merge(fleet)
+        .merge(ingest)
         .merge(catalogue)
         .merge(observe)
         .merge(admin)
@@ -444,8 +458,10 @@ pub async fn serve(
             tracing::error!(error = %format!("{e:#}"), "the PLF model could not be prepared; the service stays unready");
         }
     });
+    let retraining = tokio::spawn(learning::schedule(state.clone()));
     let result = serve_state(state.clone(), listener, shutdown).await;
     training.abort();
+    retraining.abort();
     state.store.close().await;
     result
 }
