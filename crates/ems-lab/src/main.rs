@@ -7,6 +7,7 @@ mod buckets;
 mod demo;
 mod plots;
 mod predictors;
+mod replay;
 mod reproduce;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +35,8 @@ enum Command {
     Predictors(predictors::PredictorsArgs),
     /// Measure the cost a trip loses on a neighbouring condition's shared table (cache bucket widths).
     Buckets(buckets::BucketsArgs),
+    /// Replay a period against a running cloud as it would have happened: weather, predictions, then boardings, hour by hour; a retrain each midnight.
+    Replay(replay::ReplayArgs),
 }
 
 fn main() {
@@ -44,6 +47,7 @@ fn main() {
         Command::Bench(args) => bench::run(args),
         Command::Predictors(args) => predictors::run(args),
         Command::Buckets(args) => buckets::run(args),
+        Command::Replay(args) => replay::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

@@ -610,8 +610,12 @@ pub async fn post_retrain(
     if s.predictor().is_none() {
         return Err(ApiError::not_ready());
     }
-    s.retrain(kind)
+    // In a task of its own: a client that gives up (or the request deadline) does not lose
+    // a retrain half done.
+    let state = s.clone();
+    tokio::spawn(async move { state.retrain(kind).await })
         .await
+        .map_err(|e| ApiError::internal(format!("retraining: {e}")))?
         .map(Json)
         .map_err(|e| ApiError::internal(format!("retraining: {e:#}")))
 }
