@@ -51,6 +51,9 @@ pub struct Learning {
     pub(crate) live: LiveData,
     /// One retrain at a time.
     retrain_lock: tokio::sync::Mutex<()>,
+    /// One rebuild of the live dataset at a time: each reads the store after every write
+    /// acknowledged before it, so the last one to finish is never older than another.
+    refresh_lock: tokio::sync::Mutex<()>,
     /// Retrains that trained a candidate, and those that promoted it.
     pub retrains: AtomicU64,
     pub promoted: AtomicU64,
@@ -162,7 +165,8 @@ pub fn choose_nowcast(
     days: &[NaiveDate],
 ) -> anyhow::Result<NowcastChoice> {
     // (truth, plain prediction, earlier (observed, predicted) pairs) per hour.
-    let mut rows: Vec<(f64, f64, Vec<(f64, f64)>)> = Vec::new();
+    type Row = (f64, f64, Vec<(f64, f64)>);
+    let mut rows: Vec<Row> = Vec::new();
     for &d in days {
         let day = conditions_in(data, d)?;
         let mut earlier: Vec<(f64, f64)> = Vec::new();
@@ -347,6 +351,7 @@ impl AppState {
     /// Rebuilds the live dataset from the base history and the store (after an ingest, and
     /// at start); predictions read it from now on.
     pub async fn refresh_live(&self) -> anyhow::Result<Arc<plf::Dataset>> {
+        let _one = self.learning.refresh_lock.lock().await;
         let base = self.dataset().await?;
         let (rows, weather) = self.ingested().await?;
         let live = Arc::new(

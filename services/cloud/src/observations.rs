@@ -166,11 +166,10 @@ fn csv_boardings(text: &str, line: u32) -> Result<Vec<(u64, BoardingRow)>, Vec<R
             });
             continue;
         }
-        let f = if with_line { &f[..] } else { &f[..] };
         let (line_text, rest) = if with_line {
             (f[0].to_owned(), &f[1..])
         } else {
-            (line.to_string(), f)
+            (line.to_string(), &f[..])
         };
         let mut number = |field: &str, text: &str| match text.parse::<i64>() {
             Ok(n) => Some(n),

@@ -80,6 +80,9 @@ fn retraining_and_nowcast_policy_on_the_weeks_before_the_replay() {
     );
     assert!(n >= 15 * 16, "{n} hours");
     assert!(f.is_finite() && d.is_finite() && w.is_finite());
+    // The default (`--retrain-every 1d`) rests on this: nightly retraining is not worse than
+    // a frozen model on these weeks.
+    assert!(d <= f, "nightly {d} pp vs frozen {f} pp");
     // A chosen shrinkage is one that lowered its validation RMSE, or none.
     assert!(nowcast.nowcast_rmse_pp <= nowcast.plain_rmse_pp);
     assert_eq!(
