@@ -588,6 +588,7 @@ pub async fn schedule(state: Arc<AppState>) {
         (status = 200, description = "What the retrain did", body = RetrainReport),
         (status = 401, description = "No valid bearer token", body = ems_api::ErrorBody),
         (status = 403, description = "Only admin tokens may retrain", body = ems_api::ErrorBody),
+        (status = 409, description = "No registered model is active", body = ems_api::ErrorBody),
         (status = 422, description = "Unknown learner", body = ems_api::ErrorBody),
         (status = 503, description = "No model yet (starting)", body = ems_api::ErrorBody),
     ))]
@@ -614,6 +615,19 @@ pub async fn post_retrain(
         .transpose()?;
     if s.predictor().is_none() {
         return Err(ApiError::not_ready());
+    }
+    let active = s
+        .store
+        .active_model()
+        .await
+        .map_err(|e| ApiError::from_store(e, None))?;
+    if active.is_none() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "no_active_model",
+            "no registered model is active: nothing to retrain against (see GET /v1/models)",
+            None,
+        ));
     }
     // In a task of its own: a client that gives up (or the request deadline) does not lose
     // a retrain half done.

@@ -205,6 +205,38 @@ fn the_cases() -> Vec<Case> {
             body: no_body,
             expect: [401, 403, 403, 200],
         },
+        Case {
+            method: "POST",
+            path: "/v1/observations/boardings",
+            body: |_| {
+                Body::Json(json!({"line": 11, "date": "2014-10-25", "hour": 8, "passengers": 100}))
+            },
+            expect: [401, 403, 200, 200],
+        },
+        Case {
+            method: "POST",
+            path: "/v1/observations/weather",
+            body: |_| {
+                Body::Json(
+                    json!({"date": "2014-10-25", "weather_day": "sunny", "weather_night": "cloudy",
+                    "temp_high_c": 25.0, "temp_low_c": 18.0, "wind_force_day": 3, "wind_force_night": 3}),
+                )
+            },
+            expect: [401, 403, 200, 200],
+        },
+        Case {
+            method: "GET",
+            path: "/v1/observations",
+            body: no_body,
+            expect: [401, 200, 403, 200],
+        },
+        Case {
+            method: "POST",
+            path: "/v1/models/retrain",
+            // The learner is checked first: 422 shows an admin got through.
+            body: |_| Body::Json(json!({"plf_kind": "oracle"})),
+            expect: [401, 403, 403, 422],
+        },
         // Unknown paths are not behind authentication: 404 for everyone.
         Case {
             method: "GET",
