@@ -210,6 +210,14 @@ impl Store {
         Ok(())
     }
 
+    /// Number of stored bus loads.
+    pub async fn count_bus_loads(&self) -> Result<u64, StoreError> {
+        let (n,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM bus_loads")
+            .fetch_one(&self.read)
+            .await?;
+        Ok(n as u64)
+    }
+
     /// The stored bus loads (of one bus, or all), oldest first, at most `limit`.
     pub async fn bus_loads(
         &self,

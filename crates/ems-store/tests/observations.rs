@@ -82,5 +82,6 @@ both_backends! {
         let stored = store.bus_loads(Some("bus-1"), 10).await.unwrap();
         assert_eq!(stored, vec![load(0.5, "poll"), load(0.45, "trip")]);
         assert!(store.bus_loads(Some("bus-2"), 10).await.unwrap().is_empty());
+        assert_eq!(store.count_bus_loads().await.unwrap(), 2);
     }
 }

@@ -6,7 +6,8 @@
 //! model version — and else the configured learner is trained, validated on a hold-out week,
 //! registered and activated. An admin can register a saved predictor (`POST /v1/models`)
 //! and activate any registered version (`POST /v1/models/{version}/activate`); the switch
-//! takes effect for the next plan (the model version is part of the table-cache key).
+//! takes effect for the next plan (the model version is part of the table-cache key). A model
+//! the service retrained from the same data ([`crate::learning`]) is kept across restarts too.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -80,7 +81,14 @@ impl AppState {
             return Ok(());
         }
         if let Some(active) = self.store.active_model().await? {
-            if active.info.name == plan.name {
+            // The configured model, or one the service retrained from the same data since (a
+            // restart keeps what was learnt).
+            let retrained = format!("line {} ", plan.data.line);
+            let from_source = format!(" retrained on {} + ", plan.data.source);
+            if active.info.name == plan.name
+                || (active.info.name.starts_with(&retrained)
+                    && active.info.name.contains(&from_source))
+            {
                 let text = active.predictor;
                 let predictor =
                     tokio::task::spawn_blocking(move || plf::Predictor::from_json(&text))

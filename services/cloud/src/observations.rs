@@ -547,7 +547,7 @@ pub async fn get_counts(
         .await
         .map_err(e)?;
     let weather = s.store.weather_records().await.map_err(e)?.len() as u64;
-    let bus_loads = s.store.bus_loads(None, u32::MAX).await.map_err(e)?.len() as u64;
+    let bus_loads = s.store.count_bus_loads().await.map_err(e)?;
     let (retrains, promoted) = crate::learning::counts(&s);
     Ok(Json(ObservationCounts {
         boardings,

@@ -198,7 +198,12 @@ async fn ingest_is_idempotent_and_bad_batches_are_rejected_whole_with_reasons() 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_retrain_changes_the_model_version_of_later_plans_and_a_worse_challenger_is_not_promoted()
 {
-    let srv = start(config()).await;
+    let db = ems_store::scratch::ScratchDatabase::sqlite();
+    let on_db = || ems_cloud::Config {
+        database_url: db.url.clone(),
+        ..config()
+    };
+    let srv = start(on_db()).await;
     let req = {
         let mut r = plan_request("bus-1", 0.0, 0.8);
         r["trip_start"] = json!("2014-10-27T08:00:00+08:00");
@@ -280,6 +285,12 @@ async fn a_retrain_changes_the_model_version_of_later_plans_and_a_worse_challeng
         (Some(2), Some(1))
     );
     srv.stop().await.unwrap();
+
+    // A restart on the same store keeps the promoted model (and what it learnt).
+    let again = start(on_db()).await;
+    let (_, _, v) = again.post("/v1/plan", &req).await;
+    assert_eq!(v["model_version"].as_u64(), Some(v2), "{v}");
+    again.stop().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
