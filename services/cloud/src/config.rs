@@ -309,7 +309,8 @@ impl Config {
     about = "Cloud planning service: PLF prediction and DP planning for hybrid buses"
 )]
 #[command(
-    after_help = "Precedence: flag > EMS_* environment variable > --config TOML file > built-in default."
+    after_help = "Precedence: flag > EMS_* environment variable > --config TOML file > built-in default.\n\
+                  `ems-cloud healthcheck` checks a running service instead (see its --help)."
 )]
 pub struct Args {
     /// TOML file with any of the settings below (field names as in the long flags, with `_`).
