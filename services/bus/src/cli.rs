@@ -33,6 +33,25 @@ pub enum Command {
     Run(RunArgs),
     /// Run N virtual buses against the cloud and report plan latency and errors (a load test).
     Fleet(FleetArgs),
+    /// Check a running fleet's health endpoint on this host: exit 0 when GET /healthz answers
+    /// 200, else 1 (the container health check).
+    Healthcheck(HealthcheckArgs),
+}
+
+/// `ems-bus healthcheck`.
+#[derive(Debug, Args)]
+pub struct HealthcheckArgs {
+    /// The fleet's --health-bind address; 0.0.0.0 / [::] are checked on loopback.
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        env = "EMS_HEALTH_BIND",
+        default_value = "127.0.0.1:9090"
+    )]
+    pub health_bind: std::net::SocketAddr,
+    /// Longest wait for the connection and for the answer, s.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=600))]
+    pub timeout_s: u64,
 }
 
 fn number(s: &str) -> Result<f64, String> {
@@ -325,7 +344,9 @@ pub async fn execute(cli: Cli) -> anyhow::Result<()> {
                 std::sync::Arc::new(Stats::new()),
                 Default::default(),
             );
-            let report = interruptible(report).await?;
+            let Some(report) = interruptible(report).await? else {
+                return Ok(());
+            };
             if !args.no_trip_report {
                 // The trip is over: the report goes out now, with retries, for at most 30 s.
                 let reporter =
@@ -348,23 +369,39 @@ pub async fn execute(cli: Cli) -> anyhow::Result<()> {
             if let Some(addr) = args.health_bind {
                 crate::health::spawn(addr, health.clone()).await?;
             }
-            let report = interruptible(run_fleet_reporting(cfg, &health)).await?;
+            let Some(report) = interruptible(run_fleet_reporting(cfg, &health)).await? else {
+                return Ok(());
+            };
             if args.json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {
                 println!("{report}");
             }
         }
+        Command::Healthcheck(args) => {
+            let timeout = Duration::from_secs(args.timeout_s);
+            tokio::task::spawn_blocking(move || crate::health::probe(args.health_bind, timeout))
+                .await?
+                .map_err(|e| e.context("unhealthy"))?;
+        }
     }
     Ok(())
 }
 
+/// Runs `work` until it ends, Ctrl-C (an error: the user broke the run off) or SIGTERM (`None`:
+/// the orchestrator's normal stop, e.g. `docker stop`; the process exits 0 without a report,
+/// within the container's grace period).
 async fn interruptible<T>(
     work: impl std::future::Future<Output = anyhow::Result<T>>,
-) -> anyhow::Result<T> {
+) -> anyhow::Result<Option<T>> {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
-        r = work => r,
+        r = work => r.map(Some),
         _ = tokio::signal::ctrl_c() => anyhow::bail!("interrupted"),
+        _ = term.recv() => {
+            eprintln!("stopped by SIGTERM before the end of the run: no report");
+            Ok(None)
+        }
     }
 }
 

@@ -2,6 +2,8 @@
 //! so a container runtime can check it, with what the buses' plan acceptance
 //! check refused so far: `{"status":"ok","plans_installed":N,"rejected_plans":{reason:n}}`.
 //! Hand-written on a TCP listener: the vehicle binary stays free of a server framework.
+//! [`probe`] is the other side, `ems-bus healthcheck`: the container health check done by the
+//! binary itself, so the image needs no curl.
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -104,6 +106,51 @@ pub async fn spawn(addr: SocketAddr, sources: Arc<HealthSources>) -> anyhow::Res
     Ok(local)
 }
 
+/// Where to connect for an endpoint bound to `bind`: an unspecified address (`0.0.0.0`,
+/// `[::]`) is checked on loopback.
+pub fn probe_addr(bind: SocketAddr) -> SocketAddr {
+    use std::net::{IpAddr, Ipv4Addr, Ipv6Addr};
+    let ip = match bind.ip() {
+        IpAddr::V4(ip) if ip.is_unspecified() => IpAddr::V4(Ipv4Addr::LOCALHOST),
+        IpAddr::V6(ip) if ip.is_unspecified() => IpAddr::V6(Ipv6Addr::LOCALHOST),
+        ip => ip,
+    };
+    SocketAddr::new(ip, bind.port())
+}
+
+/// `GET /healthz` on the endpoint bound to `bind` (blocking, one connection); `Ok` when it
+/// answers 200.
+pub fn probe(bind: SocketAddr, timeout: std::time::Duration) -> anyhow::Result<()> {
+    use std::io::{Read, Write};
+    let addr = probe_addr(bind);
+    let mut s = std::net::TcpStream::connect_timeout(&addr, timeout)
+        .with_context(|| format!("connecting to {addr}"))?;
+    s.set_read_timeout(Some(timeout))?;
+    s.set_write_timeout(Some(timeout))?;
+    s.write_all(
+        format!("GET /healthz HTTP/1.1\r\nhost: {addr}\r\nconnection: close\r\n\r\n").as_bytes(),
+    )
+    .with_context(|| format!("writing to {addr}"))?;
+    let mut head = Vec::new();
+    let mut buf = [0u8; 256];
+    while !head.contains(&b'\n') && head.len() < 1024 {
+        let n = s
+            .read(&mut buf)
+            .with_context(|| format!("reading from {addr}"))?;
+        if n == 0 {
+            break;
+        }
+        head.extend_from_slice(&buf[..n]);
+    }
+    let text = String::from_utf8_lossy(&head);
+    let status_line = text.lines().next().unwrap_or("").trim();
+    anyhow::ensure!(
+        status_line.starts_with("HTTP/1.") && status_line.split_whitespace().nth(1) == Some("200"),
+        "GET /healthz on {addr} answered `{status_line}`, not 200"
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,6 +173,28 @@ mod tests {
                 "{path}: {out}"
             );
         }
+    }
+
+    #[tokio::test]
+    async fn the_probe_passes_on_a_running_endpoint_and_fails_without_one() {
+        let addr = spawn("127.0.0.1:0".parse().unwrap(), Arc::default())
+            .await
+            .unwrap();
+        let timeout = std::time::Duration::from_secs(30);
+        tokio::task::spawn_blocking(move || probe(addr, timeout))
+            .await
+            .unwrap()
+            .unwrap();
+        let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let gone = closed.local_addr().unwrap();
+        drop(closed);
+        let e = tokio::task::spawn_blocking(move || probe(gone, timeout))
+            .await
+            .unwrap()
+            .unwrap_err();
+        assert!(e.to_string().contains("connecting to"), "{e}");
+        let any: SocketAddr = "0.0.0.0:9090".parse().unwrap();
+        assert_eq!(probe_addr(any).to_string(), "127.0.0.1:9090");
     }
 
     #[tokio::test]

@@ -21,7 +21,7 @@ fn main() -> ExitCode {
     // A fleet of thousands would drown the terminal in per-bus fallback notices.
     let default_level = match cli.command {
         Command::Run(_) => "info",
-        Command::Fleet(_) => "warn",
+        Command::Fleet(_) | Command::Healthcheck(_) => "warn",
     };
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
