@@ -1,6 +1,7 @@
 # One cloud service and a virtual fleet against it:
 #   export EMS_FLEET_TOKEN=$(openssl rand -hex 32) EMS_ADMIN_TOKEN=$(openssl rand -hex 32)
 #   docker compose -f deploy/compose.yaml up --build
+# (podman: deploy/container/build.sh, then podman-compose; README "Deployment".)
 # The tokens reach the containers as compose secrets (files under /run/secrets, read with
 # EMS_*_TOKEN_FILE), never as plain environment values of the services. The cloud keeps its
 # store (SQLite) in the volume `ems-state`.
@@ -27,7 +28,8 @@ services:
     ports:
       - "8080:8080"
     healthcheck:
-      test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8080/readyz"]
+      # The binary checks itself (the image has no curl): GET /readyz on EMS_BIND's port.
+      test: ["CMD", "/usr/local/bin/ems-cloud", "healthcheck", "--path", "/readyz"]
       interval: 5s
       retries: 30
     stop_grace_period: 30s

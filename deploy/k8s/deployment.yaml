@@ -26,6 +26,13 @@ spec:
         - name: ems-cloud
           image: ems-cloud:latest
           imagePullPolicy: IfNotPresent
+          # The image is the binary and its libraries only; nothing on its root filesystem is
+          # written (state is in PostgreSQL, scratch files in the /tmp emptyDir).
+          securityContext:
+            readOnlyRootFilesystem: true
+            allowPrivilegeEscalation: false
+            capabilities:
+              drop: ["ALL"]
           ports:
             - name: http
               containerPort: 8080
@@ -89,7 +96,11 @@ spec:
             - name: routes
               mountPath: /etc/ems/routes
               readOnly: true
+            - name: tmp
+              mountPath: /tmp
       volumes:
         - name: routes
           configMap:
             name: ems-routes
+        - name: tmp
+          emptyDir: {}
