@@ -153,7 +153,12 @@ fn cloud_dockerfile_matches_the_code() {
         text.contains(&format!("EXPOSE {port}")),
         "Dockerfile.cloud must EXPOSE {port}"
     );
-    assert!(text.contains("HEALTHCHECK") && text.contains("/healthz"));
+    // The binary checks itself (`ems-cloud healthcheck`: GET /healthz on EMS_BIND's port).
+    assert!(
+        text.contains("HEALTHCHECK")
+            && text.contains(r#"["/usr/local/bin/ems-cloud", "healthcheck"]"#),
+        "HEALTHCHECK must run `ems-cloud healthcheck`"
+    );
     assert!(
         text.lines()
             .any(|l| l.trim_start().starts_with("USER ") && !l.contains("root")),
@@ -184,7 +189,7 @@ fn cloud_dockerfile_matches_the_code() {
         "the store's directory {dir} must be a VOLUME"
     );
     assert!(
-        text.contains(&format!("chown 10001 {dir}")),
+        text.contains(&format!("chown 10001:10001 /rootfs{dir}")),
         "the store's directory {dir} must belong to the runtime user"
     );
 }
@@ -370,9 +375,20 @@ fn bus_dockerfile_matches_the_code() {
         text.contains(&format!("EXPOSE {port}")),
         "EXPOSE must match EMS_HEALTH_BIND {health}"
     );
+    // `ems-bus healthcheck` probes GET /healthz on the same EMS_HEALTH_BIND.
     assert!(
-        text.contains(&format!("127.0.0.1:{port}/healthz")),
-        "HEALTHCHECK must probe /healthz on {port}"
+        text.contains(r#"["/usr/local/bin/ems-bus", "healthcheck"]"#),
+        "HEALTHCHECK must run `ems-bus healthcheck`"
+    );
+    let cmd = ems_bus::cli::Cli::command();
+    let check = cmd
+        .find_subcommand("healthcheck")
+        .expect("ems-bus has a healthcheck subcommand");
+    assert!(
+        check
+            .get_arguments()
+            .any(|a| a.get_env().is_some_and(|e| e == "EMS_HEALTH_BIND")),
+        "ems-bus healthcheck reads EMS_HEALTH_BIND"
     );
     assert!(text
         .lines()
@@ -406,7 +422,19 @@ fn compose_wires_the_fleet_to_the_cloud() {
         .unwrap()
         .as_str()
         .unwrap();
-    assert!(probe.ends_with(&format!(":{port}/readyz")), "{probe}");
+    // `ems-cloud healthcheck` probes the port of the container's own EMS_BIND.
+    let test: Vec<&str> = cloud["healthcheck"]["test"]
+        .as_sequence()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(
+        test.contains(&"healthcheck") && probe == "/readyz",
+        "{test:?}"
+    );
+    let bind = cloud["environment"]["EMS_BIND"].as_str().unwrap();
+    assert!(bind.ends_with(&format!(":{port}")), "{bind}");
 }
 
 #[test]
