@@ -143,8 +143,7 @@ struct LabelSelector {
 
 /// The Deployment's name, replicas and pod labels (read leniently: tests/container runs it).
 fn deployment() -> (String, i64, BTreeMap<String, String>) {
-    let text = std::fs::read_to_string(k8s("deployment.yaml")).unwrap();
-    let d: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+    let d = deployment_doc();
     let labels = serde_yaml::from_value(d["spec"]["template"]["metadata"]["labels"].clone())
         .expect("pod labels");
     (
@@ -154,6 +153,61 @@ fn deployment() -> (String, i64, BTreeMap<String, String>) {
     )
 }
 
+fn deployment_doc() -> serde_yaml::Value {
+    let text = std::fs::read_to_string(k8s("deployment.yaml")).unwrap();
+    serde_yaml::from_str(&text).unwrap()
+}
+
+/// A DNS-1123 label: 1-63 of [a-z0-9-], starting and ending alphanumeric.
+fn dns_label(s: &str) -> bool {
+    (1..=63).contains(&s.len())
+        && s.bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-')
+        && !s.starts_with('-')
+        && !s.ends_with('-')
+}
+
+/// A label value or the name part of a key: at most 63 of [A-Za-z0-9-_.], alphanumeric at
+/// both ends (values may be empty).
+fn label_part(s: &str) -> bool {
+    s.len() <= 63
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'))
+        && (s.is_empty()
+            || (s.as_bytes()[0].is_ascii_alphanumeric()
+                && s.as_bytes()[s.len() - 1].is_ascii_alphanumeric()))
+}
+
+/// The API's metadata rules: a DNS-1123 name, the Deployment's namespace (an HPA scales and a
+/// PDB selects within its own), label keys `[prefix/]name` and values as the API accepts.
+fn check_meta(kind: &str, m: &ObjectMeta) {
+    assert!(
+        m.name.split('.').all(dns_label) && m.name.len() <= 253,
+        "{kind} name `{}`",
+        m.name
+    );
+    let ns = deployment_doc()["metadata"]["namespace"]
+        .as_str()
+        .map(str::to_owned);
+    assert_eq!(
+        m.namespace, ns,
+        "{kind} namespace differs from the Deployment's"
+    );
+    for (k, v) in m.labels.iter().chain(&m.annotations) {
+        let name = k.rsplit_once('/').map_or(k.as_str(), |(prefix, name)| {
+            assert!(
+                prefix.split('.').all(dns_label),
+                "{kind}: key prefix of `{k}`"
+            );
+            name
+        });
+        assert!(!name.is_empty() && label_part(name), "{kind}: key `{k}`");
+        if m.labels.contains_key(k) {
+            assert!(label_part(v), "{kind}: label {k}={v}");
+        }
+    }
+}
+
 #[test]
 fn the_hpa_is_a_valid_autoscaling_v2_object_for_the_deployment() {
     let hpa: Hpa = read("hpa.yaml");
@@ -161,7 +215,19 @@ fn the_hpa_is_a_valid_autoscaling_v2_object_for_the_deployment() {
         (hpa.api_version.as_str(), hpa.kind.as_str()),
         ("autoscaling/v2", "HorizontalPodAutoscaler")
     );
-    assert!(!hpa.metadata.name.is_empty());
+    check_meta("HorizontalPodAutoscaler", &hpa.metadata);
+    if let Some(b) = &hpa.spec.behavior {
+        let keys: Vec<&str> = b
+            .as_mapping()
+            .expect("behavior is a mapping")
+            .keys()
+            .map(|k| k.as_str().unwrap_or_default())
+            .collect();
+        assert!(
+            keys.iter().all(|k| matches!(*k, "scaleUp" | "scaleDown")),
+            "behavior keys {keys:?}"
+        );
+    }
     let (name, replicas, _) = deployment();
     let t = &hpa.spec.scale_target_ref;
     assert_eq!(
@@ -182,6 +248,23 @@ fn the_hpa_is_a_valid_autoscaling_v2_object_for_the_deployment() {
     );
     assert!(!hpa.spec.metrics.is_empty(), "an HPA without metrics");
     for m in &hpa.spec.metrics {
+        // `type` names the one source that is set.
+        let set: Vec<&str> = [
+            ("Resource", m.resource.is_some()),
+            ("Pods", m.pods.is_some()),
+            ("Object", m.object.is_some()),
+            ("External", m.external.is_some()),
+            ("ContainerResource", m.container_resource.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(k, on)| on.then_some(k))
+        .collect();
+        assert_eq!(
+            set,
+            [m.kind.as_str()],
+            "metric of type {} sets {set:?}",
+            m.kind
+        );
         assert_eq!(m.kind, "Resource", "only Resource metrics are used here");
         let r = m.resource.as_ref().expect("type Resource needs `resource`");
         assert!(
@@ -211,7 +294,7 @@ fn the_pdb_is_a_valid_policy_v1_object_selecting_the_deployment_pods() {
         (pdb.api_version.as_str(), pdb.kind.as_str()),
         ("policy/v1", "PodDisruptionBudget")
     );
-    assert!(!pdb.metadata.name.is_empty());
+    check_meta("PodDisruptionBudget", &pdb.metadata);
     let (_, replicas, labels) = deployment();
     let s = &pdb.spec;
     assert!(
