@@ -3,10 +3,12 @@
 #   ems-cloud:local  (deploy/Dockerfile.cloud)
 #   ems-bus:local    (deploy/Dockerfile.bus)
 #   ems-postgres:local (deploy/container/Containerfile.postgres; the container test's database)
+# and tags the first two `latest` too (the names deploy/compose.yaml and deploy/k8s use).
 #
 #   deploy/container/build.sh            # as root; installs podman, runc, mmdebstrap when missing
 #
-# The Dockerfiles start from public images (rust:1.95-slim-bookworm, debian:bookworm-slim).
+# The Dockerfiles start from public images: rust:1.95-slim-bookworm (the build stages; the
+# runtime stages are `scratch`) and debian:bookworm-slim (ems-postgres).
 # When those cannot be pulled (no registry reachable, as on the CI machine), this script makes
 # local ones under the same short names from Debian packages (mmdebstrap) and this machine's own
 # Rust toolchain, so the Dockerfiles build unchanged here and with Docker elsewhere:
@@ -145,7 +147,8 @@ for image in "${BASES[@]}"; do
 done
 
 build() { # dockerfile image
-  local t0=$SECONDS
+  local t0=$SECONDS old
+  old="$(podman image inspect --format '{{.Id}}' "$2" 2>/dev/null || true)"
   echo "building $2 from $1"
   "${BUILD[@]}" -f "$1" -t "$2" . >"$WORK/build.log" 2>&1 || {
     tail -n 60 "$WORK/build.log" >&2
@@ -153,11 +156,16 @@ build() { # dockerfile image
     exit 1
   }
   echo "$2 built in $((SECONDS - t0)) s: $(podman image inspect --format '{{.Size}}' "$2" | awk '{printf "%.1f MB", $1 / 1e6}')"
+  # The image this tag named before, now superseded (kept if something still uses it).
+  if [ -n "$old" ] && [ "$old" != "$(podman image inspect --format '{{.Id}}' "$2")" ]; then
+    podman rmi "$old" >/dev/null 2>&1 || true
+  fi
 }
 build deploy/Dockerfile.cloud "ems-cloud:$TAG"
 build deploy/Dockerfile.bus "ems-bus:$TAG"
 build deploy/container/Containerfile.postgres "ems-postgres:$TAG"
-# Superseded image layers of earlier builds under the same tags.
-podman image prune -f >/dev/null
+# The names deploy/compose.yaml and deploy/k8s use, for podman-compose and `podman kube play`.
+podman tag "ems-cloud:$TAG" localhost/ems-cloud:latest
+podman tag "ems-bus:$TAG" localhost/ems-bus:latest
 echo "images built in $((SECONDS - t_all)) s"
 podman images --format '{{.Repository}}:{{.Tag}} {{.Size}}' | grep -E "/ems-(cloud|bus|postgres):$TAG " || true
