@@ -6,9 +6,11 @@
 # 1. SQLite on a volume: ems-cloud:local (non-root, read-only root filesystem, /tmp a tmpfs,
 #    the store on a named volume, configured by environment only) and a fleet from
 #    ems-bus:local against it. Checks: both containers' own health checks pass; the process
-#    runs as uid 10001; the fleet's plans are answered without 4xx/5xx; `podman stop`
-#    (SIGTERM) ends the fleet and the cloud with exit 0 well within the grace period; a
-#    route written before is served again by a new cloud container on the same volume.
+#    runs as uid 10001; `podman stop` (SIGTERM) ends the cloud (with the fleet polling it)
+#    and the fleet (mid-run) with exit 0 well within the grace period; a route written
+#    before is served again after a restart of the container and by a new cloud container
+#    on the same volume; a fleet run to its end has its plans answered without 4xx/5xx and
+#    every trip report delivered.
 # 2. PostgreSQL: ems-postgres:local (Debian's package on the same local base) on a volume,
 #    the cloud on it and a second fleet run; the route written survives a cloud restart.
 # 3. deploy/k8s on podman: `podman kube play` of the ConfigMap and Deployment (the Secret
@@ -235,7 +237,15 @@ check_identity "$ID-cloud"
 version="$(put_route "$PORT" ct-durable)" || fail "PUT /v1/routes/ct-durable"
 run_fleet "$ID-fleet" "$PORT" 3600
 sleep 15
+# SIGTERM to the cloud while the fleet polls it (it drains, then exits), then to the fleet.
+stop_cleanly "$ID-cloud" "ems-cloud (SIGTERM with the fleet running)"
 stop_cleanly "$ID-fleet" "the fleet (SIGTERM mid-run)"
+# The same container started again, on its volume.
+"${PODMAN[@]}" start "$ID-cloud" >/dev/null
+wait_healthy "$ID-cloud" 180
+route_is_served "$PORT" ct-durable "$version" \
+  || fail "the restarted cloud container does not serve route ct-durable version $version"
+echo "route ct-durable (version $version) survived the container's restart"
 run_fleet "$ID-fleet2" "$PORT" 300
 code="$("${PODMAN[@]}" wait "$ID-fleet2")"
 [ "$code" = 0 ] || fail "the fleet that ran to its end exited $code"
