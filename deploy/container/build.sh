@@ -53,11 +53,6 @@ fi
 WORK="$(mktemp -d /tmp/ems-image-build-XXXXXX)"
 trap 'rm -rf "$WORK"' EXIT
 
-# The base image a Dockerfile's first/last stage starts from.
-from_of() { # dockerfile index(1=first)
-  grep -E '^FROM ' "$1" | sed -n "${2}p" | awk '{print $2}'
-}
-
 # Pulls IMAGE unless it is already here; false when it cannot be had from a registry.
 have_or_pull() {
   local image="$1"

@@ -34,6 +34,8 @@ BUS_IMAGE="localhost/ems-bus:$TAG"
 PG_IMAGE="localhost/ems-postgres:$TAG"
 ID="ems-ct-$$-$RANDOM"
 LABEL="ems-container-test=$ID"
+# kube play makes this network on first use: removed at the end unless it was there before.
+KUBE_NET_BEFORE="$(podman network ls --format '{{.Name}}' 2>/dev/null | grep -x podman-default-kube-network || true)"
 WORK="$(mktemp -d /tmp/ems-container-test-XXXXXX)"
 GRACE_S=30        # podman stop's SIGKILL deadline; the service drains for EMS_SHUTDOWN_GRACE_S
 DRAIN_S=10
@@ -91,8 +93,6 @@ cleanup() {
   rm -rf "$WORK"
   exit "$rc"
 }
-# kube play makes this network on first use: removed at the end unless it was there before.
-KUBE_NET_BEFORE="$(podman network ls --format '{{.Name}}' 2>/dev/null | grep -x podman-default-kube-network || true)"
 trap cleanup EXIT
 
 for tool in podman runc; do
@@ -109,6 +109,11 @@ if ! command -v podman-compose >/dev/null 2>&1; then
   apt-get update -qq
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman-compose >/dev/null
 fi
+
+# The manifests are edited with PyYAML: python3 if it has it, else Debian's (a dependency of
+# podman-compose, installed above).
+PY=python3
+python3 -c 'import yaml' 2>/dev/null || PY=/usr/bin/python3
 
 free_port() {
   python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1]); s.close()'
@@ -301,7 +306,7 @@ stop_cleanly "$ID-cloud-pg2" "ems-cloud (PostgreSQL, second container)"
 # --- 3. deploy/k8s through podman kube play ---------------------------------------------
 echo "== 3. podman kube play: deploy/k8s ConfigMap + Deployment (+ Secret, Service port)"
 KUBE_PORT="$(free_port)"
-python3 - "$KUBE_FILE" "$KUBE_PORT" "$CLOUD_IMAGE" "$PG_URL" "$FLEET" "$ADMIN" "$VIEWER" "$ID" \
+"$PY" - "$KUBE_FILE" "$KUBE_PORT" "$CLOUD_IMAGE" "$PG_URL" "$FLEET" "$ADMIN" "$VIEWER" "$ID" \
   "$WORK/secret.json" <<'EOF' || fail "preparing the kube manifests"
 import base64, json, sys, yaml
 out, port, image, url, fleet, admin, viewer, run_id, secret_out = sys.argv[1:]
@@ -367,7 +372,7 @@ COMPOSE_PORT="$(free_port)"
 printf '%s\n' "$FLEET" >"$WORK/fleet_token"
 printf '%s\n' "$ADMIN" >"$WORK/admin_token"
 chmod 644 "$WORK/fleet_token" "$WORK/admin_token"
-python3 - "$WORK" "$COMPOSE_PORT" "$CLOUD_IMAGE" "$BUS_IMAGE" "$LABEL" <<'EOF' || fail "preparing the compose file"
+"$PY" - "$WORK" "$COMPOSE_PORT" "$CLOUD_IMAGE" "$BUS_IMAGE" "$LABEL" <<'EOF' || fail "preparing the compose file"
 import sys, yaml
 work, port, cloud_image, bus_image, label = sys.argv[1:]
 doc = yaml.safe_load(open("deploy/compose.yaml"))
