@@ -286,10 +286,13 @@ async fn answer_plan(
     let job = s.plan_job(&req, t0 + Duration::from_millis(ms))?;
     let resp = tokio::time::timeout(Duration::from_millis(ms), s.planner.plan(job.clone()))
         .await
-        .map_err(|_| ApiError::deadline(ms))??;
+        .map_err(|_| ApiError::deadline(ms))
+        .and_then(|r| r)
+        .inspect_err(|e| crate::live::plan_refused(s, &req, e))?;
     let latency_s = t0.elapsed().as_secs_f64();
     s.metrics.plan_latency_s.observe(latency_s);
     s.plan_log.record(plan_log_entry(&job, &resp, latency_s));
+    crate::live::plan_answered(s, &req, &job, &resp, latency_s);
     Ok(Json(resp))
 }
 
@@ -763,6 +766,7 @@ pub async fn post_trip(
     let created = outcome == TripInsert::Created;
     if created {
         s.metrics.trip_reports.inc();
+        crate::live::trip_stored(&s, &report);
     }
     let status = if created {
         StatusCode::CREATED

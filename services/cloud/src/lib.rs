@@ -18,14 +18,20 @@
 //! Modules: [`config`] (flags, `EMS_*` env, TOML), [`auth`] (bearer tokens and roles),
 //! [`server`] (state, router and layers, accept loop, bounded graceful shutdown), [`api`]
 //! (handlers, validation, OpenAPI), [`error`] (the JSON error body), [`metrics`]
-//! (Prometheus), [`telemetry`] (logs on stderr, optional OpenTelemetry export).
+//! (Prometheus), [`telemetry`] (logs on stderr, optional OpenTelemetry export); the
+//! operator's dashboard: [`dashboard`] (the page), [`fleet`] (its data), [`live`] (what it
+//! keeps in memory) and [`events`] (the live stream).
 
 pub mod admission;
 pub mod api;
 pub mod auth;
 pub mod cache;
 pub mod config;
+pub mod dashboard;
 pub mod error;
+pub mod events;
+pub mod fleet;
+pub mod live;
 pub mod metrics;
 pub mod models;
 pub mod planlog;

@@ -65,6 +65,9 @@ pub struct AppState {
     pub planner: Arc<Planner>,
     pub metrics: Arc<Metrics>,
     pub plan_log: PlanLog,
+    /// The dashboard's live event stream and in-memory views.
+    pub events: crate::events::EventHub,
+    pub live: Arc<crate::live::Live>,
     predictor: RwLock<Option<Arc<dyn PlfPredictor>>>,
     /// The dataset that describes the days (weather, calendar), loaded once.
     pub(crate) dataset: OnceCell<Arc<plf::Dataset>>,
@@ -97,8 +100,10 @@ impl AppState {
             routes,
             vehicles,
             planner,
-            metrics,
+            metrics: metrics.clone(),
             plan_log,
+            events: crate::events::EventHub::new(),
+            live: crate::live::Live::start(metrics.clone()),
             predictor: RwLock::new(None),
             dataset: OnceCell::new(),
         }))
@@ -243,6 +248,11 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .route("/v1/plans", get(api::list_plans))
         .route("/v1/models", get(api::list_models))
         .route("/metrics", get(api::metrics))
+        .route("/v1/fleet", get(crate::fleet::fleet))
+        .route("/v1/fleet/{bus_id}", get(crate::fleet::bus))
+        .route("/v1/plf-by-hour", get(crate::fleet::plf))
+        .route("/v1/service/samples", get(crate::fleet::service))
+        .route("/v1/events", get(crate::events::events))
         .route_layer(group(Access::OBSERVE));
     let admin = Router::new()
         .route("/v1/routes/{id}", put(api::put_route))
@@ -252,7 +262,11 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .route_layer(group(Access::ADMIN));
     let open = Router::new()
         .route("/healthz", get(api::healthz))
-        .route("/readyz", get(api::readyz));
+        .route("/readyz", get(api::readyz))
+        .route("/", get(crate::dashboard::index))
+        .route("/dashboard", get(crate::dashboard::index))
+        .route("/dashboard/app.js", get(crate::dashboard::script))
+        .route("/dashboard/app.css", get(crate::dashboard::style));
     let request_deadline = Duration::from_millis(config.request_timeout_ms) + REQUEST_BACKSTOP;
     let body_timeout = Duration::from_secs_f64(config.body_timeout_s);
     Router::new()

@@ -1,0 +1,217 @@
+//! The live event stream of the dashboard: `GET /v1/events`, server-sent events.
+//!
+//! Handlers publish an [`Event`] where something an operator watches happens (a plan issued,
+//! a trip report stored, a plan refused for overload); every open stream gets it. The hub is
+//! a [`tokio::sync::broadcast`] channel: publishing never waits and costs nothing without a
+//! subscriber; a stream that falls more than [`CAPACITY`] events behind skips what it missed
+//! and is told how many (a `lagged` event), so a slow browser cannot slow the planner.
+//!
+//! Events are a serde-tagged enum (`{"type": "plan_issued", …}`), the SSE event name is the
+//! same tag, so new kinds (e.g. `model_retrained` from the learning loop) are one more variant.
+//! Each replica streams its own events: behind a balancer the page sees those of the
+//! replica it is connected to (the fleet table itself is read from the shared store).
+
+use std::convert::Infallible;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
+use futures_util::stream::{self, Stream};
+use serde::Serialize;
+use tokio::sync::broadcast;
+
+use crate::server::AppState;
+
+/// Events a stream may fall behind before it skips.
+pub const CAPACITY: usize = 1024;
+
+/// How often an idle stream sends a comment, so proxies keep it open.
+const KEEP_ALIVE: Duration = Duration::from_secs(15);
+
+/// Something that happened in the service, as the dashboard sees it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Event {
+    /// A plan was answered.
+    PlanIssued {
+        bus_id: String,
+        route_id: String,
+        plan_id: String,
+        /// RFC 3339, UTC.
+        issued_at: String,
+        /// Trip position the plan starts at, s.
+        position_s: f64,
+        soc_sc: f64,
+        /// `plan`/`rule_only`… as in the plan's `rule_source`.
+        rule_source: String,
+        latency_ms: f64,
+    },
+    /// A trip report was stored (first time; a re-sent duplicate is not an event).
+    TripReported {
+        bus_id: String,
+        trip_id: String,
+        route_id: String,
+        fallback_s: f64,
+        rejected_plans: u64,
+        settled_usd: f64,
+    },
+    /// A plan request was refused with 503 because the service is overloaded.
+    Overload {
+        bus_id: String,
+        route_id: String,
+        message: String,
+    },
+}
+
+impl Event {
+    /// The SSE event name: the serde tag.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Event::PlanIssued { .. } => "plan_issued",
+            Event::TripReported { .. } => "trip_reported",
+            Event::Overload { .. } => "overload",
+        }
+    }
+}
+
+/// One published event with its sequence number (the SSE `id`).
+#[derive(Debug, Clone)]
+pub struct Numbered {
+    pub seq: u64,
+    pub event: Event,
+}
+
+/// The publishing side, shared by the handlers.
+#[derive(Debug, Clone)]
+pub struct EventHub {
+    tx: broadcast::Sender<Arc<Numbered>>,
+    seq: Arc<AtomicU64>,
+}
+
+impl Default for EventHub {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl EventHub {
+    pub fn new() -> Self {
+        let (tx, _) = broadcast::channel(CAPACITY);
+        Self {
+            tx,
+            seq: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
+    /// Sends `event` to every open stream; never waits.
+    pub fn publish(&self, event: Event) {
+        let seq = self.seq.fetch_add(1, Ordering::Relaxed) + 1;
+        // No subscriber is not an error: nobody is watching.
+        let _ = self.tx.send(Arc::new(Numbered { seq, event }));
+    }
+
+    /// A new receiver of every event published from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Numbered>> {
+        self.tx.subscribe()
+    }
+
+    /// How many events were published so far.
+    pub fn published(&self) -> u64 {
+        self.seq.load(Ordering::Relaxed)
+    }
+}
+
+fn sse_event(n: &Numbered) -> SseEvent {
+    SseEvent::default()
+        .id(n.seq.to_string())
+        .event(n.event.kind())
+        .json_data(&n.event)
+        // Serialising plain fields cannot fail; an empty event is harmless if it ever did.
+        .unwrap_or_default()
+}
+
+/// The stream of one subscriber: a `hello` event first (so a client knows it is connected),
+/// then every event; `lagged` with the count when it fell behind.
+pub fn event_stream(
+    rx: broadcast::Receiver<Arc<Numbered>>,
+    published: u64,
+) -> impl Stream<Item = Result<SseEvent, Infallible>> {
+    let hello = SseEvent::default()
+        .event("hello")
+        .data(format!("{{\"published\":{published}}}"));
+    let first = stream::once(async move { Ok(hello) });
+    let rest = stream::unfold(rx, |mut rx| async move {
+        loop {
+            match rx.recv().await {
+                Ok(n) => return Some((Ok(sse_event(&n)), rx)),
+                Err(broadcast::error::RecvError::Lagged(missed)) => {
+                    let e = SseEvent::default()
+                        .event("lagged")
+                        .data(format!("{{\"missed\":{missed}}}"));
+                    return Some((Ok(e), rx));
+                }
+                Err(broadcast::error::RecvError::Closed) => return None,
+            }
+        }
+    });
+    futures_util::StreamExt::chain(first, rest)
+}
+
+/// Live events (server-sent events: `hello`, then `plan_issued`, `trip_reported`,
+/// `overload`, …; each `data` is the JSON event with its `type`). Role: viewer or admin.
+pub async fn events(
+    State(s): State<Arc<AppState>>,
+) -> Sse<impl Stream<Item = Result<SseEvent, Infallible>>> {
+    let rx = s.events.subscribe();
+    Sse::new(event_stream(rx, s.events.published()))
+        .keep_alive(KeepAlive::new().interval(KEEP_ALIVE))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use futures_util::StreamExt;
+
+    #[test]
+    fn events_are_tagged_with_their_kind() {
+        let e = Event::Overload {
+            bus_id: "b".into(),
+            route_id: "r".into(),
+            message: "full".into(),
+        };
+        let v = serde_json::to_value(&e).unwrap();
+        assert_eq!(v["type"], "overload");
+        assert_eq!(v["type"], e.kind());
+        assert_eq!(v["bus_id"], "b");
+    }
+
+    #[tokio::test]
+    async fn a_stream_says_hello_then_relays_and_reports_lag() {
+        let hub = EventHub::new();
+        let mut s = Box::pin(event_stream(hub.subscribe(), hub.published()));
+        assert!(s.next().await.is_some(), "hello");
+        hub.publish(Event::Overload {
+            bus_id: "b".into(),
+            route_id: "r".into(),
+            message: "m".into(),
+        });
+        assert!(s.next().await.is_some());
+        assert_eq!(hub.published(), 1);
+        // Overflow a slow subscriber: it is told, and goes on with what is left.
+        let mut rx = hub.subscribe();
+        for _ in 0..CAPACITY + 5 {
+            hub.publish(Event::Overload {
+                bus_id: "b".into(),
+                route_id: "r".into(),
+                message: "m".into(),
+            });
+        }
+        assert!(matches!(
+            rx.recv().await,
+            Err(broadcast::error::RecvError::Lagged(5))
+        ));
+        assert!(rx.recv().await.is_ok());
+    }
+}
