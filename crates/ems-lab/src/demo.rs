@@ -3,7 +3,10 @@
 //! fleet (the `ems-bus` library) against it over real HTTP through a peak and an
 //! off-peak trip, then prints the fleet report and the paper-style comparison
 //! (proposed vs pure rule-based vs optimal DP vs battery only) and writes plots.
+//! While the fleet runs, the cloud's dashboard is at the printed URL (with a throwaway
+//! viewer token); on a terminal it stays up after the fleet until Enter is pressed.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -175,6 +178,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         let token = demo_token();
         let mut tokens = ems_cloud::Tokens::default();
         tokens.add(ems_cloud::Role::Fleet, &token);
+        // The dashboard's: read-only, as throwaway as the fleet's.
+        let viewer_token = demo_token();
+        tokens.add(ems_cloud::Role::Viewer, &viewer_token);
         let config = ems_cloud::Config {
             bind: "127.0.0.1:0".parse()?,
             data_dir: args.data_dir.clone(),
@@ -196,6 +202,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         say(&format!(
             "cloud: serving on http://{addr}; fleet of {} buses at {}x",
             args.buses, args.time_scale
+        ));
+        say(&format!(
+            "dashboard: http://{addr}/ (sign in with the viewer token {viewer_token})"
         ));
         let fc = ems_bus::fleet::FleetConfig {
             server: format!("http://{addr}"),
@@ -230,6 +239,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
             ..Default::default()
         };
         let report = ems_bus::fleet::run_fleet(fc).await;
+        // On a terminal the user may still be looking at the dashboard: keep it up until
+        // Enter. Never otherwise (a script or CI would hang).
+        if !args.json && std::io::stdin().is_terminal() {
+            say(&format!(
+                "fleet done; the dashboard stays up at http://{addr}/: press Enter to go on"
+            ));
+            let _ = tokio::task::spawn_blocking(|| {
+                let mut line = String::new();
+                std::io::stdin().read_line(&mut line)
+            })
+            .await;
+        }
         let _ = stop_tx.send(());
         server.await.context("cloud task")??;
         report
