@@ -81,18 +81,17 @@ function niceTicks(lo, hi, n) {
   return out;
 }
 
-function fmtTick(v) {
-  const a = Math.abs(v);
-  if (a >= 10000) return (v / 1000).toFixed(0) + "k";
-  if (a >= 100 || v === 0) return v.toFixed(0);
-  if (a >= 1) return v.toFixed(1).replace(/\.0$/, "");
-  return v.toFixed(2);
+// Enough decimals to tell ticks `step` apart.
+function fmtTick(v, step) {
+  if (Math.abs(v) >= 10000 && step >= 1000) return (v / 1000).toFixed(0) + "k";
+  const decimals = Math.min(4, Math.max(0, -Math.floor(Math.log10(step || 1) + 1e-9)));
+  return v.toFixed(decimals);
 }
 
 // series: [{name, points: [[x, y]...], dots}], opts: {xLabel, yMin, yMax, xMin, xMax, xFmt}
 function lineChart(box, series, opts) {
   opts = opts || {};
-  const W = 640, H = opts.height || 220, L = 48, R = 12, T = 10, B = 30;
+  const W = opts.width || 640, H = opts.height || 220, L = 48, R = 12, T = 10, B = 30;
   const svg = svgEl("svg", { class: "chart", viewBox: `0 0 ${W} ${H}`, role: "img" });
   const all = series.flatMap((s) => s.points).filter((p) => Number.isFinite(p[0]) && Number.isFinite(p[1]));
   box.replaceChildren();
@@ -108,18 +107,26 @@ function lineChart(box, series, opts) {
   let y0 = opts.yMin ?? Math.min(...all.map((p) => p[1]));
   let y1 = opts.yMax ?? Math.max(...all.map((p) => p[1]));
   if (x1 <= x0) { x1 = x0 + 1; }
-  if (y1 <= y0) { const pad = Math.abs(y0) * 0.1 || 1; y0 -= pad; y1 += pad; }
+  if (y1 <= y0) {
+    // A flat series: open the range upwards from a given floor, else around the value.
+    const pad = Math.abs(y0) * 0.1 || 1;
+    if (opts.yMin === undefined) y0 -= pad;
+    y1 = y0 + 2 * pad;
+  }
   const sx = (x) => L + ((x - x0) / (x1 - x0)) * (W - L - R);
   const sy = (y) => T + (1 - (y - y0) / (y1 - y0)) * (H - T - B);
-  for (const v of niceTicks(y0, y1, 4)) {
+  const yTicks = niceTicks(y0, y1, 4), xTicks = niceTicks(x0, x1, 6);
+  const yStep = yTicks.length > 1 ? yTicks[1] - yTicks[0] : 1;
+  const xStep = xTicks.length > 1 ? xTicks[1] - xTicks[0] : 1;
+  for (const v of yTicks) {
     svg.appendChild(svgEl("line", { class: "grid", x1: L, x2: W - R, y1: sy(v), y2: sy(v) }));
     const t = svgEl("text", { x: L - 6, y: sy(v) + 4, "text-anchor": "end" });
-    t.textContent = fmtTick(v);
+    t.textContent = fmtTick(v, yStep);
     svg.appendChild(t);
   }
-  for (const v of niceTicks(x0, x1, 6)) {
+  for (const v of xTicks) {
     const t = svgEl("text", { x: sx(v), y: H - B + 15, "text-anchor": "middle" });
-    t.textContent = opts.xFmt ? opts.xFmt(v) : fmtTick(v);
+    t.textContent = opts.xFmt ? opts.xFmt(v) : fmtTick(v, xStep);
     svg.appendChild(t);
   }
   svg.appendChild(svgEl("line", { class: "axis", x1: L, x2: L, y1: T, y2: H - B }));
@@ -241,13 +248,13 @@ async function loadBus() {
   lineChart($("#chart-bus-soc"), [
     { name: "SOC_sc sent by the bus", points: plans.map((p) => [p.position_s, p.soc_sc]), dots: true },
     { name: "planned reference", points: ref },
-  ], { xLabel: "trip position, s" });
+  ], { xLabel: "trip position, s", width: 1000, height: 250 });
   lineChart($("#chart-bus-slope"), [
     { name: "slope", points: plans.filter((p) => p.rule_slope !== null).map((p) => [p.position_s, p.rule_slope]), dots: true },
-  ], { xLabel: "slope vs trip position, s" });
+  ], { xLabel: "slope vs trip position, s", width: 560 });
   lineChart($("#chart-bus-intercept"), [
     { name: "intercept, kW", points: plans.filter((p) => p.rule_intercept_w !== null).map((p) => [p.position_s, p.rule_intercept_w / 1000]), dots: true },
-  ], { xLabel: "intercept kW vs trip position, s" });
+  ], { xLabel: "intercept kW vs trip position, s", width: 560 });
 }
 
 async function loadPlf() {
@@ -267,7 +274,7 @@ async function loadPlf() {
     lineChart(chart, [
       { name: "predicted", points: hs.filter((h) => h.predicted_plf !== null).map((h) => [h.hour, 100 * h.predicted_plf]), dots: true },
       { name: "observed", points: hs.filter((h) => h.observed_plf !== null).map((h) => [h.hour, 100 * h.observed_plf]), dots: true },
-    ], { xMin: 0, xMax: 24, yMin: 0, xLabel: "hour of day", xFmt: (v) => v.toFixed(0) + "h" });
+    ], { xMin: 0, xMax: 24, yMin: 0, yMax: 100, xLabel: "hour of day, PLF %", xFmt: (v) => v.toFixed(0) + "h", width: 440 });
     return card;
   }));
 }
@@ -276,8 +283,15 @@ async function loadService() {
   const d = await api("/v1/service/samples");
   const s = d.samples;
   const now = s.length ? s[s.length - 1].t_ms : 0;
-  const x = (p) => (p.t_ms - now) / 60000;
-  const opts = (yMin) => ({ xLabel: "minutes ago", xFmt: (v) => v.toFixed(0), yMin: yMin });
+  const x = (p) => (p.t_ms - now) / 1000;
+  const span = s.length ? -x(s[0]) : 0;
+  const ago = (v) => {
+    if (Math.abs(v) < 1e-9) return "now";
+    if (span < 10) return v.toFixed(1) + " s";
+    if (span < 180) return v.toFixed(0) + " s";
+    return (v / 60).toFixed(span < 600 ? 1 : 0) + " min";
+  };
+  const opts = (yMin) => ({ xLabel: "time ago", xFmt: ago, yMin: yMin, width: 560 });
   lineChart($("#chart-plans"), [{ name: "plans/s", points: s.map((p) => [x(p), p.plans_per_s]) }], opts(0));
   lineChart($("#chart-p99"), [{ name: "p99, ms", points: s.filter((p) => p.p99_latency_ms !== null).map((p) => [x(p), p.p99_latency_ms]) }], opts(0));
   lineChart($("#chart-hits"), [{ name: "hit rate, %", points: s.filter((p) => p.cache_hit_rate !== null).map((p) => [x(p), 100 * p.cache_hit_rate]) }], { ...opts(0), yMax: 100 });
@@ -301,7 +315,7 @@ async function loadRoutes() {
     const chart = el("div", { class: "chart-box" });
     card.appendChild(chart);
     const pts = downsample(detail.speed_mps.map((v, i) => [i, v * 3.6]), 600);
-    lineChart(chart, [{ name: "speed, km/h", points: pts }], { yMin: 0, xLabel: "time, s (km/h)", height: 160 });
+    lineChart(chart, [{ name: "speed, km/h", points: pts }], { yMin: 0, xLabel: "time, s (km/h)", height: 200, width: 440 });
     const ul = el("ul", { class: "note" });
     for (const v of versions.versions) ul.appendChild(el("li", {}, `v${v.version}: ${v.samples} samples, ${v.source}, ${v.created_at.slice(0, 19).replace("T", " ")} UTC`));
     card.appendChild(ul);

@@ -6,6 +6,9 @@
 //! subscriber; a stream that falls more than [`CAPACITY`] events behind skips what it missed
 //! and is told how many (a `lagged` event), so a slow browser cannot slow the planner.
 //!
+//! On shutdown the server closes the hub ([`EventHub::close`]): every stream ends, so an open
+//! dashboard does not hold the drain for its whole grace period.
+//!
 //! Events are a serde-tagged enum (`{"type": "plan_issued", …}`), the SSE event name is the
 //! same tag, so new kinds (e.g. `model_retrained` from the learning loop) are one more variant.
 //! Each replica streams its own events: behind a balancer the page sees those of the
@@ -20,7 +23,7 @@ use axum::extract::State;
 use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
 use futures_util::stream::{self, Stream};
 use serde::Serialize;
-use tokio::sync::broadcast;
+use tokio::sync::{broadcast, watch};
 
 use crate::server::AppState;
 
@@ -88,6 +91,7 @@ pub struct Numbered {
 pub struct EventHub {
     tx: broadcast::Sender<Arc<Numbered>>,
     seq: Arc<AtomicU64>,
+    closed: Arc<watch::Sender<bool>>,
 }
 
 impl Default for EventHub {
@@ -102,6 +106,20 @@ impl EventHub {
         Self {
             tx,
             seq: Arc::new(AtomicU64::new(0)),
+            closed: Arc::new(watch::channel(false).0),
+        }
+    }
+
+    /// Ends every open stream (and any opened later): the service is shutting down.
+    pub fn close(&self) {
+        self.closed.send_replace(true);
+    }
+
+    /// Resolves once [`EventHub::close`] was called.
+    fn closed(&self) -> impl std::future::Future<Output = ()> + Send + 'static {
+        let mut rx = self.closed.subscribe();
+        async move {
+            let _ = rx.wait_for(|c| *c).await;
         }
     }
 
@@ -134,27 +152,27 @@ fn sse_event(n: &Numbered) -> SseEvent {
 
 /// The stream of one subscriber: a `hello` event first (so a client knows it is connected),
 /// then every event; `lagged` with the count when it fell behind.
-pub fn event_stream(
-    rx: broadcast::Receiver<Arc<Numbered>>,
-    published: u64,
-) -> impl Stream<Item = Result<SseEvent, Infallible>> {
+pub fn event_stream(hub: &EventHub) -> impl Stream<Item = Result<SseEvent, Infallible>> {
+    let rx = hub.subscribe();
+    let published = hub.published();
+    let closed = Box::pin(hub.closed());
     let hello = SseEvent::default()
         .event("hello")
         .data(format!("{{\"published\":{published}}}"));
     let first = stream::once(async move { Ok(hello) });
-    let rest = stream::unfold(rx, |mut rx| async move {
-        loop {
-            match rx.recv().await {
-                Ok(n) => return Some((Ok(sse_event(&n)), rx)),
-                Err(broadcast::error::RecvError::Lagged(missed)) => {
-                    let e = SseEvent::default()
-                        .event("lagged")
-                        .data(format!("{{\"missed\":{missed}}}"));
-                    return Some((Ok(e), rx));
-                }
-                Err(broadcast::error::RecvError::Closed) => return None,
-            }
-        }
+    let rest = stream::unfold((rx, closed), |(mut rx, mut closed)| async move {
+        let next = tokio::select! {
+            r = rx.recv() => r,
+            _ = &mut closed => return None,
+        };
+        let e = match next {
+            Ok(n) => sse_event(&n),
+            Err(broadcast::error::RecvError::Lagged(missed)) => SseEvent::default()
+                .event("lagged")
+                .data(format!("{{\"missed\":{missed}}}")),
+            Err(broadcast::error::RecvError::Closed) => return None,
+        };
+        Some((Ok(e), (rx, closed)))
     });
     futures_util::StreamExt::chain(first, rest)
 }
@@ -164,9 +182,7 @@ pub fn event_stream(
 pub async fn events(
     State(s): State<Arc<AppState>>,
 ) -> Sse<impl Stream<Item = Result<SseEvent, Infallible>>> {
-    let rx = s.events.subscribe();
-    Sse::new(event_stream(rx, s.events.published()))
-        .keep_alive(KeepAlive::new().interval(KEEP_ALIVE))
+    Sse::new(event_stream(&s.events)).keep_alive(KeepAlive::new().interval(KEEP_ALIVE))
 }
 
 #[cfg(test)]
@@ -190,7 +206,7 @@ mod tests {
     #[tokio::test]
     async fn a_stream_says_hello_then_relays_and_reports_lag() {
         let hub = EventHub::new();
-        let mut s = Box::pin(event_stream(hub.subscribe(), hub.published()));
+        let mut s = Box::pin(event_stream(&hub));
         assert!(s.next().await.is_some(), "hello");
         hub.publish(Event::Overload {
             bus_id: "b".into(),
@@ -213,5 +229,16 @@ mod tests {
             Err(broadcast::error::RecvError::Lagged(5))
         ));
         assert!(rx.recv().await.is_ok());
+        // Closing the hub ends the stream.
+        hub.close();
+        while let Some(item) = s.next().await {
+            assert!(item.is_ok());
+        }
+        let mut late = Box::pin(event_stream(&hub));
+        assert!(late.next().await.is_some(), "hello");
+        assert!(
+            late.next().await.is_none(),
+            "a stream opened after close ends at once"
+        );
     }
 }

@@ -406,6 +406,8 @@ pub async fn serve_state(
         });
     }
     drop(listener);
+    // Live event streams never finish on their own: end them so they do not hold the drain.
+    state.events.close();
     let grace = Duration::from_secs_f64(config.shutdown_grace_s);
     let t0 = Instant::now();
     let _ = closing_tx.send(true);

@@ -8,13 +8,12 @@
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::Stdio;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use base64::Engine;
 use serde_json::{json, Value};
-use tokio::process::{Child, Command};
 
 /// The key of an element reference in W3C WebDriver answers.
 const ELEMENT_KEY: &str = "element-6066-11e4-a52e-4f735466cecf";
@@ -53,7 +52,6 @@ impl Chromedriver {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
-            .kill_on_drop(true)
             .spawn()
             .context("starting chromedriver")?;
         let me = Self {
@@ -76,7 +74,10 @@ impl Chromedriver {
                 }
             }
             if t0.elapsed() > ready_within {
-                bail!("chromedriver did not answer on {} within {ready_within:?}", me.url);
+                bail!(
+                    "chromedriver did not answer on {} within {ready_within:?}",
+                    me.url
+                );
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
@@ -85,8 +86,8 @@ impl Chromedriver {
 
 impl Drop for Chromedriver {
     fn drop(&mut self) {
-        // kill_on_drop also does this; start_kill makes it explicit and immediate.
-        let _ = self.child.start_kill();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }
 
@@ -136,7 +137,12 @@ impl Session {
         })
     }
 
-    async fn call(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Result<Value> {
+    async fn call(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<Value>,
+    ) -> Result<Value> {
         let mut req = self.client.request(method, format!("{}{path}", self.base));
         if let Some(b) = body {
             req = req.json(&b);
@@ -204,7 +210,7 @@ impl Session {
     /// most `within`; returns that value.
     pub async fn wait_for(&self, what: &str, script: &str, within: Duration) -> Result<Value> {
         let t0 = Instant::now();
-        let mut last = Value::Null;
+        let mut last;
         loop {
             match self.eval(script).await {
                 Ok(v) if truthy(&v) => return Ok(v),

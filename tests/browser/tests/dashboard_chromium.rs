@@ -5,6 +5,9 @@
 //! browser saw no console error. Screenshots of each view are saved (in `EMS_SCREENSHOT_DIR`
 //! when set, e.g. `docs/dashboard`, else under the target directory).
 //!
+//! `EMS_BROWSER_WARMUP_S` (default 0) lets the fleet run that long before the browser opens,
+//! so the screenshots for the README show some history.
+//!
 //! Needs `chromium` and `chromedriver` (`tests/browser/run.sh` installs the Debian packages
 //! and runs this test); every wait is a poll with a generous bound, never a fixed sleep.
 
@@ -65,7 +68,10 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
         )
         .await?;
     let listed: BTreeSet<String> = serde_json::from_value(listed)?;
-    assert_eq!(&listed, expected, "the table lists exactly the running buses");
+    assert_eq!(
+        &listed, expected,
+        "the table lists exactly the running buses"
+    );
 
     // The token is kept for the session and never put in the address.
     let href = s.eval("return location.href").await?;
@@ -99,24 +105,40 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
     s.screenshot(&shots.join("fleet.png")).await?;
 
     // A bus's detail: SOC_sc sent and the planned reference over the trip, its rule.
-    s.click(&s.find("#fleet-table tbody tr[data-bus-id='bus-00000']").await?)
-        .await?;
+    s.click(
+        &s.find("#fleet-table tbody tr[data-bus-id='bus-00000']")
+            .await?,
+    )
+    .await?;
     s.wait_for(
         "SOC_sc sent at two plans or more",
         &points("#chart-bus-soc path.series.s0", 2),
         WAIT,
     )
     .await?;
-    s.wait_for("the planned reference", &points("#chart-bus-soc path.series.s1", 2), WAIT)
-        .await?;
-    s.wait_for("the rule's slope", &points("#chart-bus-slope path.series", 1), WAIT)
-        .await?;
+    s.wait_for(
+        "the planned reference",
+        &points("#chart-bus-soc path.series.s1", 2),
+        WAIT,
+    )
+    .await?;
+    s.wait_for(
+        "the rule's slope",
+        &points("#chart-bus-slope path.series", 1),
+        WAIT,
+    )
+    .await?;
     s.screenshot(&shots.join("bus.png")).await?;
 
     // PLF by hour: predicted at once, observed once a trip has been reported.
-    s.click(&s.find("#nav button[data-view='plf']").await?).await?;
-    s.wait_for("predicted PLF", &points(".plf-chart path.series.s0", 1), WAIT)
+    s.click(&s.find("#nav button[data-view='plf']").await?)
         .await?;
+    s.wait_for(
+        "predicted PLF",
+        &points(".plf-chart path.series.s0", 1),
+        WAIT,
+    )
+    .await?;
     s.wait_for(
         "observed PLF (from a trip report)",
         &points(".plf-chart path.series.s1", 1),
@@ -146,9 +168,11 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
     s.click(&s.find("#nav button[data-view='routes']").await?)
         .await?;
     s.wait_for(
-        "both routes' speed profiles",
-        "const ps = [...document.querySelectorAll('.route path.series')].filter(p => Number(p.dataset.points) > 10);
-         return ps.length === 2;",
+        "the fleet's routes' speed profiles",
+        "const ids = [...document.querySelectorAll('.route')]
+             .filter(r => Number(r.querySelector('path.series')?.dataset.points) > 10)
+             .map(r => r.dataset.routeId);
+         return ids.includes('short-9') && ids.includes('short-5');",
         WAIT,
     )
     .await?;
@@ -171,7 +195,10 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
     let overflow = s
         .eval("return document.documentElement.scrollWidth - document.documentElement.clientWidth")
         .await?;
-    assert!(overflow.as_f64().unwrap_or(1.0) <= 1.0, "page wider than the phone by {overflow}px");
+    assert!(
+        overflow.as_f64().unwrap_or(1.0) <= 1.0,
+        "page wider than the phone by {overflow}px"
+    );
     s.screenshot(&shots.join("fleet-phone.png")).await?;
 
     // No error in the page (hooked before its scripts) nor in the browser's console.
@@ -190,6 +217,7 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs chromium and chromedriver (tests/browser/run.sh installs them)"]
 async fn dashboard_in_headless_chromium() {
+    #[allow(deprecated)]
     let _ = rustls::crypto::ring::default_provider().install_default();
     let mut tokens = ems_cloud::Tokens::default();
     tokens.add(ems_cloud::Role::Fleet, FLEET_TOKEN);
@@ -216,8 +244,15 @@ async fn dashboard_in_headless_chromium() {
     }));
     let expected: BTreeSet<String> = (0..BUSES).map(|i| format!("bus-{i:05}")).collect();
 
+    let warmup_s: u64 = std::env::var("EMS_BROWSER_WARMUP_S")
+        .ok()
+        .map(|v| v.parse().expect("EMS_BROWSER_WARMUP_S: whole seconds"))
+        .unwrap_or(0);
+    tokio::time::sleep(Duration::from_secs(warmup_s)).await;
     let driver = Chromedriver::start(Duration::from_secs(60)).await.unwrap();
-    let session = Session::headless_chromium(&driver, 1280, 860).await.unwrap();
+    let session = Session::headless_chromium(&driver, 1280, 860)
+        .await
+        .unwrap();
     let outcome = drive(&session, &format!("{}/", cloud.url()), &expected).await;
     // Whatever the outcome: close the browser, stop chromedriver, the fleet and the cloud.
     session.quit().await;
