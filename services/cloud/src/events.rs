@@ -47,7 +47,7 @@ pub enum Event {
         /// Trip position the plan starts at, s.
         position_s: f64,
         soc_sc: f64,
-        /// `plan`/`rule_only`… as in the plan's `rule_source`.
+        /// Where the plan's rule came from: `fitted`, `previous_kept` or `unavailable`.
         rule_source: String,
         latency_ms: f64,
     },

@@ -358,87 +358,6 @@ impl Live {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn seen<'a>(pos: f64, reference: &'a [f64], latency_s: f64) -> PlanSeen<'a> {
-        PlanSeen {
-            bus_id: "b1",
-            route_id: "r",
-            trip_start: "2014-11-03T08:10:00+08:00",
-            start_position_s: pos,
-            dt_s: 1.0,
-            soc_sc_ref: reference,
-            predicted_plf: 0.4,
-            observed_plf: Some(0.6),
-            latency_s,
-        }
-    }
-
-    #[test]
-    fn a_later_plan_replaces_the_reference_from_its_start_and_a_new_trip_resets_it() {
-        let live = Live::new(Arc::new(Metrics::new()));
-        let a = vec![0.7; 100];
-        live.plan(&seen(0.0, &a, 0.001));
-        let t = live.trace("b1").unwrap();
-        assert_eq!(
-            t.position_s,
-            vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0]
-        );
-        let b = vec![0.8; 30];
-        live.plan(&seen(60.0, &b, 0.001));
-        let t = live.trace("b1").unwrap();
-        assert_eq!(
-            t.position_s,
-            vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0]
-        );
-        assert_eq!(t.soc_sc_ref[5], 0.7);
-        assert_eq!(t.soc_sc_ref[6], 0.8);
-        // Back to the start of the route: a new trip.
-        live.plan(&seen(0.0, &b, 0.001));
-        assert_eq!(live.trace("b1").unwrap().position_s, vec![0.0, 10.0, 20.0]);
-    }
-
-    #[test]
-    fn samples_count_plans_and_their_p99_within_ten_percent() {
-        let m = Arc::new(Metrics::new());
-        let live = Live::new(m.clone());
-        let r = [0.7];
-        for i in 0..100 {
-            let latency = if i == 99 { 0.5 } else { 0.002 };
-            live.plan(&seen(0.0, &r, latency));
-        }
-        m.cache_hits.inc_by(3);
-        m.cache_misses.inc();
-        let s = live.samples();
-        assert_eq!(s.len(), 1);
-        let p99 = s[0].p99_latency_ms.unwrap();
-        assert!((2.0..=2.2).contains(&p99), "{p99}");
-        assert_eq!(s[0].cache_hit_rate, Some(0.75));
-        live.close_window(ems_store::now_ms() + 10_000);
-        let s = live.samples();
-        assert_eq!(s.len(), 2);
-        assert!(s[0].plans_per_s > 0.0);
-        assert_eq!(s[1].p99_latency_ms, None, "the new window has no plans yet");
-    }
-
-    #[test]
-    fn plf_is_averaged_by_route_and_trip_hour() {
-        let live = Live::new(Arc::new(Metrics::new()));
-        let r = [0.7];
-        live.plan(&seen(0.0, &r, 0.001));
-        live.observed("r", "2014-11-03T08:55:00+08:00", 0.8);
-        live.observed("r", "not a time", 0.8);
-        let h = live.plf_by_hour();
-        assert_eq!(h.len(), 1);
-        assert_eq!(h[0].hour, 8);
-        assert_eq!(h[0].predicted_plf, Some(0.4));
-        assert!((h[0].observed_plf.unwrap() - 0.7).abs() < 1e-12);
-        assert_eq!(h[0].observations, 2);
-    }
-}
-
 /// The SOC_sc a plan expects over what it sent: its `soc_sc_ref` when it carries one (a
 /// `full_horizon` plan), else the supercapacitor model run over its SC power reference from
 /// the state the bus sent (until a step the model cannot deliver).
@@ -529,4 +448,85 @@ pub(crate) fn trip_stored(s: &crate::server::AppState, r: &ems_api::TripReport) 
         rejected_plans: r.rejected_plans.values().sum(),
         settled_usd: r.settled_usd,
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seen<'a>(pos: f64, reference: &'a [f64], latency_s: f64) -> PlanSeen<'a> {
+        PlanSeen {
+            bus_id: "b1",
+            route_id: "r",
+            trip_start: "2014-11-03T08:10:00+08:00",
+            start_position_s: pos,
+            dt_s: 1.0,
+            soc_sc_ref: reference,
+            predicted_plf: 0.4,
+            observed_plf: Some(0.6),
+            latency_s,
+        }
+    }
+
+    #[test]
+    fn a_later_plan_replaces_the_reference_from_its_start_and_a_new_trip_resets_it() {
+        let live = Live::new(Arc::new(Metrics::new()));
+        let a = vec![0.7; 100];
+        live.plan(&seen(0.0, &a, 0.001));
+        let t = live.trace("b1").unwrap();
+        assert_eq!(
+            t.position_s,
+            vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0]
+        );
+        let b = vec![0.8; 30];
+        live.plan(&seen(60.0, &b, 0.001));
+        let t = live.trace("b1").unwrap();
+        assert_eq!(
+            t.position_s,
+            vec![0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0]
+        );
+        assert_eq!(t.soc_sc_ref[5], 0.7);
+        assert_eq!(t.soc_sc_ref[6], 0.8);
+        // Back to the start of the route: a new trip.
+        live.plan(&seen(0.0, &b, 0.001));
+        assert_eq!(live.trace("b1").unwrap().position_s, vec![0.0, 10.0, 20.0]);
+    }
+
+    #[test]
+    fn samples_count_plans_and_their_p99_within_ten_percent() {
+        let m = Arc::new(Metrics::new());
+        let live = Live::new(m.clone());
+        let r = [0.7];
+        for i in 0..100 {
+            let latency = if i == 99 { 0.5 } else { 0.002 };
+            live.plan(&seen(0.0, &r, latency));
+        }
+        m.cache_hits.inc_by(3);
+        m.cache_misses.inc();
+        let s = live.samples();
+        assert_eq!(s.len(), 1);
+        let p99 = s[0].p99_latency_ms.unwrap();
+        assert!((2.0..=2.2).contains(&p99), "{p99}");
+        assert_eq!(s[0].cache_hit_rate, Some(0.75));
+        live.close_window(ems_store::now_ms() + 10_000);
+        let s = live.samples();
+        assert_eq!(s.len(), 2);
+        assert!(s[0].plans_per_s > 0.0);
+        assert_eq!(s[1].p99_latency_ms, None, "the new window has no plans yet");
+    }
+
+    #[test]
+    fn plf_is_averaged_by_route_and_trip_hour() {
+        let live = Live::new(Arc::new(Metrics::new()));
+        let r = [0.7];
+        live.plan(&seen(0.0, &r, 0.001));
+        live.observed("r", "2014-11-03T08:55:00+08:00", 0.8);
+        live.observed("r", "not a time", 0.8);
+        let h = live.plf_by_hour();
+        assert_eq!(h.len(), 1);
+        assert_eq!(h[0].hour, 8);
+        assert_eq!(h[0].predicted_plf, Some(0.4));
+        assert!((h[0].observed_plf.unwrap() - 0.7).abs() < 1e-12);
+        assert_eq!(h[0].observations, 2);
+    }
 }
