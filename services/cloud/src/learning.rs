@@ -534,6 +534,14 @@ impl AppState {
         } else {
             active.info.version
         };
+        self.events.publish(crate::events::Event::ModelRetrained {
+            candidate_version: info.version,
+            promoted: promote,
+            active_version,
+            challenger_rmse_pp: c.challenger_rmse_pp,
+            champion_rmse_pp: c.champion_rmse_pp,
+            reason: reason.clone(),
+        });
         Ok(RetrainReport {
             trained: true,
             candidate_version: Some(info.version),

@@ -229,6 +229,7 @@ async fn a_retrain_changes_the_model_version_of_later_plans_and_a_worse_challeng
     }
 
     // A constructed worse challenger: the hourly-average learner against the GBDT.
+    let mut events = srv.state.events.subscribe();
     let (status, _, r) = srv
         .post("/v1/models/retrain", &json!({"plf_kind": "average"}))
         .await;
@@ -240,6 +241,24 @@ async fn a_retrain_changes_the_model_version_of_later_plans_and_a_worse_challeng
     );
     assert!(r["challenger_rmse_pp"].as_f64().unwrap() > r["champion_rmse_pp"].as_f64().unwrap());
     assert_eq!(r["active_version"].as_u64(), Some(v1));
+    // The dashboard's stream hears of it (plans issued meanwhile are other events).
+    let retrained = loop {
+        let n = events.try_recv().expect("a model_retrained event");
+        if let ems_cloud::events::Event::ModelRetrained { .. } = n.event {
+            break n.event.clone();
+        }
+    };
+    assert_eq!(
+        retrained,
+        ems_cloud::events::Event::ModelRetrained {
+            candidate_version: r["candidate_version"].as_u64().unwrap(),
+            promoted: false,
+            active_version: v1,
+            challenger_rmse_pp: r["challenger_rmse_pp"].as_f64().unwrap(),
+            champion_rmse_pp: r["champion_rmse_pp"].as_f64().unwrap(),
+            reason: r["reason"].as_str().unwrap().to_owned(),
+        }
+    );
     let (_, models) = srv.get("/v1/models").await;
     let rejected = models["models"]
         .as_array()
