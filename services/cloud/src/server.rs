@@ -194,6 +194,36 @@ async fn json_errors(req: Request, next: Next) -> Response {
     json
 }
 
+/// A body announced (`Content-Length`) larger than the limit is refused with 413 — but read
+/// and dropped first when it is at most as large again, so that the client sees the answer.
+/// A server that closes a connection with unread bytes makes its kernel reset it, and the
+/// reset can discard the 413 before the client has read it (the "lingering close" of RFC 9112
+/// §9.6); the client then sees a broken connection instead of a clear error. Larger bodies
+/// are refused without reading (draining them would only invite abuse); the body timeout
+/// bounds the drain.
+async fn drain_oversized(State(limit): State<usize>, req: Request, next: Next) -> Response {
+    let announced = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    let limit = limit as u64;
+    match announced {
+        Some(n) if n > limit && n <= limit.saturating_mul(2) => {
+            use futures_util::StreamExt;
+            let mut body = req.into_body().into_data_stream();
+            while let Some(chunk) = body.next().await {
+                if chunk.is_err() {
+                    break;
+                }
+            }
+            // Plain 413: `json_errors` gives it the service's JSON body.
+            StatusCode::PAYLOAD_TOO_LARGE.into_response()
+        }
+        _ => next.run(req).await,
+    }
+}
+
 async fn not_found(req: Request) -> ApiError {
     ApiError::not_found(req.uri().path())
 }
@@ -293,6 +323,7 @@ pub fn router(state: Arc<AppState>, auth: AuthMode) -> Router {
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(limit))
         .layer(RequestBodyLimitLayer::new(limit))
+        .layer(middleware::from_fn_with_state(limit, drain_oversized))
         .layer(RequestBodyTimeoutLayer::new(body_timeout))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::GATEWAY_TIMEOUT,
