@@ -400,25 +400,7 @@ impl AppState {
         {
             return Ok(m.clone());
         }
-        let stored = self
-            .store
-            .model(version)
-            .await
-            .map_err(|e| ApiError::from_store(e, Some("model_version")))?
-            .ok_or_else(|| {
-                ApiError::new(
-                    StatusCode::NOT_FOUND,
-                    "unknown_model",
-                    format!("model version {version} is not registered (see GET /v1/models)"),
-                    Some("model_version"),
-                )
-            })?;
-        let predictor = plf::Predictor::from_json(&stored.predictor)
-            .map_err(|e| ApiError::internal(format!("stored model {version}: {e}")))?;
-        let data = self
-            .dataset()
-            .await
-            .map_err(|e| ApiError::internal(format!("the dataset: {e}")))?;
+        let (stored, predictor, data) = self.stored_model(version, "model_version").await?;
         let model = Arc::new(
             PlfModel::new(predictor, data, stored.info.name, version)
                 .with_live(self.learning.live.clone()),

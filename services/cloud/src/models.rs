@@ -139,20 +139,26 @@ impl AppState {
         Ok(info)
     }
 
-    /// Makes model `version` the one plans are made with.
-    pub async fn activate(&self, version: u64) -> Result<ModelInfo, crate::error::ApiError> {
+    /// Stored model `version`, its predictor and the dataset to predict on; a 404 naming
+    /// `field` (the request's name for the version) when it is not registered.
+    pub(crate) async fn stored_model(
+        &self,
+        version: u64,
+        field: &'static str,
+    ) -> Result<(ems_store::StoredModel, plf::Predictor, Arc<plf::Dataset>), crate::error::ApiError>
+    {
         use crate::error::ApiError;
         let stored = self
             .store
             .model(version)
             .await
-            .map_err(|e| ApiError::from_store(e, Some("version")))?
+            .map_err(|e| ApiError::from_store(e, Some(field)))?
             .ok_or_else(|| {
                 ApiError::new(
                     axum::http::StatusCode::NOT_FOUND,
                     "unknown_model",
                     format!("model version {version} is not registered (see GET /v1/models)"),
-                    Some("version"),
+                    Some(field),
                 )
             })?;
         let predictor = plf::Predictor::from_json(&stored.predictor)
@@ -161,11 +167,17 @@ impl AppState {
             .dataset()
             .await
             .map_err(|e| ApiError::internal(format!("the dataset: {e}")))?;
+        Ok((stored, predictor, data))
+    }
+
+    /// Makes model `version` the one plans are made with.
+    pub async fn activate(&self, version: u64) -> Result<ModelInfo, crate::error::ApiError> {
+        let (_, predictor, data) = self.stored_model(version, "version").await?;
         let info = self
             .store
             .activate_model(version, ems_store::now_ms())
             .await
-            .map_err(|e| ApiError::from_store(e, Some("version")))?;
+            .map_err(|e| crate::error::ApiError::from_store(e, Some("version")))?;
         self.install(predictor, data, &info);
         Ok(info)
     }

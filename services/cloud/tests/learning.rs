@@ -370,3 +370,26 @@ async fn a_served_prediction_never_uses_its_own_hours_observation() {
     );
     srv.stop().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unregistered_model_version_is_a_404_naming_the_field_that_asked_for_it() {
+    let srv = start(config()).await;
+    let (status, _, v) = srv.post("/v1/models/999/activate", &json!({})).await;
+    assert_eq!(status, 404, "{v}");
+    assert_eq!(
+        (v["error"]["code"].as_str(), v["error"]["field"].as_str()),
+        (Some("unknown_model"), Some("version"))
+    );
+    let (status, _, v) = srv
+        .post(
+            "/v1/predict",
+            &json!({"route_id": "synthetic-1", "times": ["2014-10-27T08:00:00+08:00"], "model_version": 999}),
+        )
+        .await;
+    assert_eq!(status, 404, "{v}");
+    assert_eq!(
+        (v["error"]["code"].as_str(), v["error"]["field"].as_str()),
+        (Some("unknown_model"), Some("model_version"))
+    );
+    srv.stop().await.unwrap();
+}
