@@ -130,25 +130,15 @@ ensure_base() { # image
 }
 
 t_all=$SECONDS
-BASES=()
-for f in deploy/Dockerfile.cloud deploy/Dockerfile.bus deploy/container/Containerfile.postgres; do
-  while read -r image; do
-    [ "$image" = scratch ] && continue
-    [[ " ${BASES[*]-} " == *" $image "* ]] || BASES+=("$image")
-  done < <(grep -E '^FROM ' "$f" | awk '{print $2}')
-done
-for image in "${BASES[@]}"; do
-  ensure_base "$image"
-done
-
 build() { # dockerfile image
-  local t0=$SECONDS old
+  local t0=$SECONDS old log
+  log="$WORK/build-${2%%:*}.log"
   old="$(podman image inspect --format '{{.Id}}' "$2" 2>/dev/null || true)"
   echo "building $2 from $1"
-  "${BUILD[@]}" -f "$1" -t "$2" . >"$WORK/build.log" 2>&1 || {
-    tail -n 60 "$WORK/build.log" >&2
+  "${BUILD[@]}" -f "$1" -t "$2" . >"$log" 2>&1 || {
+    tail -n 60 "$log" >&2
     echo "building $2 from $1 failed (log above)" >&2
-    exit 1
+    return 1
   }
   echo "$2 built in $((SECONDS - t0)) s: $(podman image inspect --format '{{.Size}}' "$2" | awk '{printf "%.1f MB", $1 / 1e6}')"
   # The image this tag named before, now superseded (kept if something still uses it).
@@ -156,9 +146,36 @@ build() { # dockerfile image
     podman rmi "$old" >/dev/null 2>&1 || true
   fi
 }
+
+# ems-postgres needs only the Debian base and is mostly downloading packages: it is built
+# beside the Rust base and the cargo build, which need the CPU.
+pg_base="$(awk '/^FROM /{print $2; exit}' deploy/container/Containerfile.postgres)"
+ensure_base "$pg_base"
+build deploy/container/Containerfile.postgres "ems-postgres:$TAG" &
+postgres_build=$!
+trap 'pkill -TERM -P "$postgres_build" 2>/dev/null || true; rm -rf "$WORK"' EXIT
+
+BASES=()
+for f in deploy/Dockerfile.cloud deploy/Dockerfile.bus deploy/container/Containerfile.postgres; do
+  while read -r image; do
+    [ "$image" = scratch ] && continue
+    [ "$image" = build ] && continue                # the Dockerfiles' own stage
+    [ "$image" = "$pg_base" ] && continue           # ensured above
+    [[ " ${BASES[*]-} " == *" $image "* ]] || BASES+=("$image")
+  done < <(grep -E '^FROM ' "$f" | awk '{print $2}')
+done
+for image in "${BASES[@]}"; do
+  ensure_base "$image"
+done
+
+# Dockerfile.cloud and Dockerfile.bus share their build stage line for line: the first build
+# compiles both binaries, the second takes the stage from the layer cache.
 build deploy/Dockerfile.cloud "ems-cloud:$TAG"
 build deploy/Dockerfile.bus "ems-bus:$TAG"
-build deploy/container/Containerfile.postgres "ems-postgres:$TAG"
+wait "$postgres_build" || exit 1
+# The stage images (1 GB each: sources and compilers) are only a cache within this run; the
+# cargo caches that make the next build fast are the cache mounts, kept by podman apart.
+podman image prune -f --filter label=io.ems.stage >/dev/null || true
 # The names deploy/compose.yaml and deploy/k8s use, for podman-compose and `podman kube play`.
 podman tag "ems-cloud:$TAG" localhost/ems-cloud:latest
 podman tag "ems-bus:$TAG" localhost/ems-bus:latest
