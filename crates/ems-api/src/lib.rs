@@ -161,6 +161,31 @@ pub struct PlanRequest {
     /// The bus's vehicle type (see `GET /v1/vehicle-types`); default [`DEFAULT_VEHICLE_TYPE`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vehicle_type: Option<String>,
+    /// What the trip (`trip_start`) has done so far, up to `position_s`: the running counters
+    /// its trip report will carry at the end. Optional (older clients send none); the
+    /// dashboard shows the current trip's values from it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trip_progress: Option<TripProgress>,
+}
+
+/// The running counters of a trip so far, sent with every poll: the same quantities, with the
+/// same meaning, as the [`TripReport`] sent when the trip ends, counted from the trip's first
+/// step up to the poll's `position_s`. Each is non-decreasing over a trip.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TripProgress {
+    /// Seconds on the pure rule (no valid plan) so far, s (simulated seconds for a virtual
+    /// bus); at most the seconds driven.
+    pub fallback_s: f64,
+    /// Plans the vehicle refused so far, all reasons together (the report counts them by
+    /// reason).
+    pub rejected_plans: u64,
+    /// Plans the vehicle installed so far.
+    pub plans_installed: u64,
+    /// Cost of the trip so far as driven, USD: aging + electric + penalty (the total of the
+    /// report's `cost`, before settling SOC_sc).
+    pub cost_usd: f64,
 }
 
 /// The onboard rule of a plan: `P_sc = slope·P_demand + intercept_w` (§3.2.2-3.2.3), how well
@@ -670,9 +695,36 @@ mod tests {
             "position_s":12.5,"soc_bat":0.6,"soc_sc":0.8,"soh":1.0}"#;
         let req: PlanRequest = serde_json::from_str(text).unwrap();
         assert_eq!(req.observed_plf, None);
+        assert_eq!(req.trip_progress, None);
         let back: PlanRequest =
             serde_json::from_str(&serde_json::to_string(&req).unwrap()).unwrap();
         assert_eq!(back, req);
+        // Without progress the request serialises as an older client's did.
+        assert!(!serde_json::to_string(&req)
+            .unwrap()
+            .contains("trip_progress"));
+    }
+
+    #[test]
+    fn trip_progress_round_trips_and_rejects_unknown_fields() {
+        let text = r#"{"bus_id":"b1","route_id":"r","trip_start":"2014-11-03T08:00:00+08:00",
+            "position_s":120,"soc_bat":0.6,"soc_sc":0.8,"soh":1.0,
+            "trip_progress":{"fallback_s":3,"rejected_plans":1,"plans_installed":2,"cost_usd":0.25}}"#;
+        let req: PlanRequest = serde_json::from_str(text).unwrap();
+        assert_eq!(
+            req.trip_progress,
+            Some(TripProgress {
+                fallback_s: 3.0,
+                rejected_plans: 1,
+                plans_installed: 2,
+                cost_usd: 0.25
+            })
+        );
+        let back: PlanRequest =
+            serde_json::from_str(&serde_json::to_string(&req).unwrap()).unwrap();
+        assert_eq!(back, req);
+        let typo = text.replace("cost_usd", "cost");
+        assert!(serde_json::from_str::<PlanRequest>(&typo).is_err());
     }
 
     #[test]
