@@ -116,8 +116,10 @@ pub enum TripError<E: std::error::Error + 'static> {
 }
 
 impl TripSpec {
-    /// The poll message for the plant's state at step `k`.
-    pub fn request(&self, k: usize, plant: &Plant) -> PlanRequest {
+    /// The poll message for the plant's state at step `k` (before step `k` is driven), with
+    /// what the trip has done so far: `log`'s counters and `plant`'s accumulated cost, the
+    /// same sources the trip report is made of at the end.
+    pub fn request(&self, k: usize, plant: &Plant, log: &TripLog) -> PlanRequest {
         let s = plant.state();
         PlanRequest {
             bus_id: self.bus_id.clone(),
@@ -132,6 +134,7 @@ impl TripSpec {
             full_horizon: false,
             // The cloud's default, the paper's bus (the virtual plant is that bus).
             vehicle_type: None,
+            trip_progress: Some(log.progress(plant.total().total_usd())),
         }
     }
 
@@ -196,7 +199,7 @@ pub async fn drive<S: PlanSource, T: Ticker>(
         probe.at(t_s);
         if (k - spec.first_step).is_multiple_of(spec.poll_every_steps) {
             source
-                .request(&spec.request(k, plant))
+                .request(&spec.request(k, plant, &log))
                 .await
                 .map_err(TripError::Source)?;
         }

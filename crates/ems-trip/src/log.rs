@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use ems_api::PlanResponse;
+use ems_api::{PlanResponse, TripProgress};
 use ems_onboard::{Mode, OnboardController, PlanEnvelope, Rule, Split};
 use serde::{Deserialize, Serialize};
 
@@ -188,6 +188,18 @@ impl TripLog {
             }
         }
         self.in_battery_only = matches!(split.mode, Mode::BatteryOnly(_));
+    }
+
+    /// The trip's running counters so far, with its cost so far as driven (USD: aging +
+    /// electric + penalty): what a poll carries ([`ems_api::TripProgress`]), read from the
+    /// fields the trip report is made of, so the two cannot disagree.
+    pub fn progress(&self, cost_usd: f64) -> TripProgress {
+        TripProgress {
+            fallback_s: self.fallback_s,
+            rejected_plans: self.rejected_plans.total(),
+            plans_installed: self.plans_installed,
+            cost_usd,
+        }
     }
 
     pub(crate) fn close(&mut self, ctrl: &OnboardController) {
