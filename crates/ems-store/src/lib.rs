@@ -41,7 +41,9 @@ pub use error::StoreError;
 pub use models::{ModelInfo, NewModel, StoredModel};
 pub use observations::{BoardingObservation, BusLoad, IngestCounts, WeatherObservation};
 pub use routes::{RouteProfile, RouteSource, RouteVersionInfo, StoredRoute};
-pub use telemetry::{PlanLogEntry, PruneCounts, RecordQuery, TripInsert, TripRecord};
+pub use telemetry::{
+    PlanLogEntry, PruneCounts, RecordQuery, TripInsert, TripProgressRecord, TripRecord,
+};
 pub use vehicles::StoredVehicleType;
 
 /// The embedded store when no URL is given (relative to the working directory).

@@ -38,6 +38,24 @@ pub struct PlanLogEntry {
     pub expected_cost_usd: f64,
     /// Service time of the request, ms.
     pub latency_ms: f64,
+    /// When the bus's trip started, RFC 3339 as the bus sent it (absent in entries logged
+    /// before the store's version 3).
+    pub trip_start: Option<String>,
+    /// What the trip had done when the bus asked (absent when the bus sent no progress).
+    pub trip_progress: Option<TripProgressRecord>,
+}
+
+/// A trip's running counters as a plan request carried them (`ems_api::TripProgress`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TripProgressRecord {
+    /// Seconds on the pure rule so far, s.
+    pub fallback_s: f64,
+    /// Plans refused so far, all reasons.
+    pub rejected_plans: u64,
+    /// Plans installed so far.
+    pub plans_installed: u64,
+    /// Cost so far as driven (aging + electric + penalty), USD.
+    pub cost_usd: f64,
 }
 
 /// Which plan-log entries or trip reports to read, newest first.
@@ -92,7 +110,8 @@ pub struct PruneCounts {
 
 const PLAN_COLUMNS: &str = "plan_id, bus_id, issued_at_ms, route_id, route_version, vehicle_type, \
      vehicle_type_version, model_version, position_s, soc_bat, soc_sc, soh, predicted_plf, plf_used, \
-     plf_source, rule_slope, rule_intercept_w, rule_source, expected_cost_usd, latency_ms";
+     plf_source, rule_slope, rule_intercept_w, rule_source, expected_cost_usd, latency_ms, trip_start, \
+     progress_fallback_s, progress_rejected_plans, progress_plans_installed, progress_cost_usd";
 
 const TRIP_COLUMNS: &str = "bus_id, trip_id, received_at_ms, route_id, trip_start, from_s, to_s, \
      aging_usd, electric_usd, penalty_usd, settled_usd, fallback_s, rejected_plans, observed_plf, body";
@@ -120,6 +139,23 @@ fn plan_entry(row: &sqlx::any::AnyRow) -> Result<PlanLogEntry, sqlx::Error> {
         rule_source: row.try_get(17)?,
         expected_cost_usd: row.try_get(18)?,
         latency_ms: row.try_get(19)?,
+        trip_start: row.try_get(20)?,
+        trip_progress: match (
+            row.try_get::<Option<f64>, _>(21)?,
+            row.try_get::<Option<i64>, _>(22)?,
+            row.try_get::<Option<i64>, _>(23)?,
+            row.try_get::<Option<f64>, _>(24)?,
+        ) {
+            (Some(fallback_s), Some(rejected), Some(installed), Some(cost_usd)) => {
+                Some(TripProgressRecord {
+                    fallback_s,
+                    rejected_plans: rejected as u64,
+                    plans_installed: installed as u64,
+                    cost_usd,
+                })
+            }
+            _ => None,
+        },
     })
 }
 
@@ -188,7 +224,8 @@ impl Store {
         for e in batch {
             sqlx::query(AssertSqlSafe(format!(
                 "INSERT INTO plan_log ({PLAN_COLUMNS}) VALUES \
-                 ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, $18, $19, $20) \
+                 ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, $18, $19, $20, \
+                 $21, $22, $23, $24, $25) \
                  ON CONFLICT (plan_id) DO NOTHING"
             )))
             .bind(&e.plan_id)
@@ -211,6 +248,11 @@ impl Store {
             .bind(&e.rule_source)
             .bind(e.expected_cost_usd)
             .bind(e.latency_ms)
+            .bind(&e.trip_start)
+            .bind(e.trip_progress.map(|p| p.fallback_s))
+            .bind(e.trip_progress.map(|p| p.rejected_plans as i64))
+            .bind(e.trip_progress.map(|p| p.plans_installed as i64))
+            .bind(e.trip_progress.map(|p| p.cost_usd))
             .execute(&mut *tx)
             .await?;
         }

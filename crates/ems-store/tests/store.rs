@@ -6,7 +6,7 @@
 use ems_store::scratch::ScratchDatabase;
 use ems_store::{
     Limits, NewModel, PlanLogEntry, RecordQuery, RouteProfile, RouteSource, Store, StoreError,
-    TripInsert, TripRecord,
+    TripInsert, TripProgressRecord, TripRecord,
 };
 
 fn profile(speeds: &[f64]) -> RouteProfile {
@@ -74,6 +74,16 @@ fn plan(i: u32, bus: &str, at_ms: i64) -> PlanLogEntry {
         .into(),
         expected_cost_usd: 1.25,
         latency_ms: 1.5,
+        // Entries with and without the trip's progress (an older client sends none).
+        trip_start: i
+            .is_multiple_of(3)
+            .then(|| "2014-11-03T08:00:00+08:00".into()),
+        trip_progress: i.is_multiple_of(3).then_some(TripProgressRecord {
+            fallback_s: f64::from(i),
+            rejected_plans: u64::from(i) + 1,
+            plans_installed: 2 * u64::from(i),
+            cost_usd: 0.125 * f64::from(i),
+        }),
     }
 }
 
@@ -112,11 +122,11 @@ fn model(predictor: &str) -> NewModel {
 both_backends! {
     migrations_apply_once_and_reopening_changes_nothing(db) {
         let store = open(&db, Limits::default()).await;
-        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2]);
+        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2, 3]);
         assert!(store.ping().await);
         store.close().await;
         let again = open(&db, Limits::default()).await;
-        assert_eq!(again.applied_migrations().await.unwrap(), [1, 2]);
+        assert_eq!(again.applied_migrations().await.unwrap(), [1, 2, 3]);
     }
 
     route_versions_only_increase_and_an_unchanged_profile_keeps_its_version(db) {
@@ -205,6 +215,11 @@ both_backends! {
         assert_eq!(a.iter().map(|p| p.plan_id.as_str()).collect::<Vec<_>>(), ["bus-a-29", "bus-a-28", "bus-a-27", "bus-a-26", "bus-a-25"]);
         assert_eq!(a[1].rule_slope, Some(0.9));
         assert_eq!(a[0].rule_slope, None);
+        // The trip's progress comes back as it went in, all four counters or none.
+        assert_eq!(a[2].plan_id, "bus-a-27");
+        assert_eq!(a[2], batch[27]);
+        assert_eq!(a[2].trip_progress.map(|p| p.rejected_plans), Some(28));
+        assert_eq!((a[0].trip_start.as_deref(), a[0].trip_progress), (None, None));
     }
 
     trip_reports_are_stored_once_per_bus_and_trip(db) {
