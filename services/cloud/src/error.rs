@@ -297,6 +297,9 @@ impl ApiError {
             // A missing or unknown field is reported on the object that lacks (or has) it;
             // serde names the field in its message (`Error::missing_field`/`unknown_field`).
             named_field(&inner.to_string())
+        } else if let Some(missing) = missing_field(&inner.to_string()) {
+            // A field missing from a nested object: the path ends at that object.
+            Some(format!("{path}.{missing}"))
         } else {
             Some(path)
         };
@@ -312,6 +315,13 @@ impl ApiError {
             field,
         )
     }
+}
+
+/// The field of serde's `missing field `x`` message.
+fn missing_field(text: &str) -> Option<String> {
+    let marker = "missing field `";
+    let rest = &text[text.find(marker)? + marker.len()..];
+    Some(rest[..rest.find('`')?].to_owned())
 }
 
 /// The field of serde's `missing field `x`` / `unknown field `x`` messages.
