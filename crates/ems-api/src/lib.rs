@@ -675,6 +675,12 @@ pub struct PlanLogRecord {
     pub expected_cost_usd: f64,
     /// Service time of the request, ms.
     pub latency_ms: f64,
+    /// The trip the request belonged to (absent in entries logged before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trip_start: Option<String>,
+    /// What that trip had done when the bus asked (absent when the bus sent none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trip_progress: Option<TripProgress>,
 }
 
 /// `GET /v1/plans` answer.

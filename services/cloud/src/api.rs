@@ -15,10 +15,10 @@ use ems_api::{
     ErrorBody, Health, ModelList, ModelSummary, PlanLogList, PlanLogRecord, PlanRequest,
     PlanResponse, PlfPrediction, PlfSource, PredictRequest, PredictResponse, RouteDetail,
     RouteList, RouteSummary, RouteUpload, RouteVersion, RouteVersions, RuleSource, StoredTrip,
-    TripAck, TripList, TripReport, VehicleTypeDetail, VehicleTypeList, VehicleTypeSummary,
-    DEADLINE_HEADER,
+    TripAck, TripList, TripProgress, TripReport, VehicleTypeDetail, VehicleTypeList,
+    VehicleTypeSummary, DEADLINE_HEADER,
 };
-use ems_store::{PlanLogEntry, RouteSource, TripInsert, TripRecord};
+use ems_store::{PlanLogEntry, RouteSource, TripInsert, TripProgressRecord, TripRecord};
 use hess_model::{CycleError, DriveCycle, HessParams};
 use serde::Deserialize;
 
@@ -162,6 +162,9 @@ impl AppState {
                 ),
             ));
         }
+        if let Some(progress) = &req.trip_progress {
+            check_trip_progress(progress, req.position_s, route.cycle.dt_s())?;
+        }
         let predictor = self.predictor().ok_or_else(ApiError::not_ready)?;
         let (predicted, served_source) = predictor
             .predict_served(&route.id, trip_start.naive_local())
@@ -200,6 +203,40 @@ impl AppState {
             deadline,
         })
     }
+}
+
+/// Checks a poll's `trip_progress` against the position it was sent at (`position_s`, s, on a
+/// route of `dt_s` steps): finite counters, none negative, and no more fallback seconds or
+/// plans than the trip can have driven (a bus joining a trip under way has driven less than
+/// `position_s`; one step of slack covers a position reported between steps).
+fn check_trip_progress(p: &TripProgress, position_s: f64, dt_s: f64) -> AppResult<()> {
+    let driven_s = position_s + dt_s;
+    finite_in("trip_progress.fallback_s", p.fallback_s, 0.0, driven_s)?;
+    if !(p.cost_usd.is_finite() && p.cost_usd >= 0.0) {
+        return Err(ApiError::out_of_range(
+            "trip_progress.cost_usd",
+            format!(
+                "trip_progress.cost_usd = {}: must be a finite cost >= 0 USD",
+                p.cost_usd
+            ),
+        ));
+    }
+    // The trip loop offers at most one plan per step.
+    let steps = (driven_s / dt_s).floor() as u64;
+    for (field, n) in [
+        ("trip_progress.rejected_plans", p.rejected_plans),
+        ("trip_progress.plans_installed", p.plans_installed),
+    ] {
+        if n > steps {
+            return Err(ApiError::out_of_range(
+                field,
+                format!(
+                    "{field} = {n}: more plans than the {steps} steps driven by position_s = {position_s} (at most one plan per step)"
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Plan the next horizon for one bus. Role: fleet or admin.
@@ -301,7 +338,8 @@ async fn answer_plan(
         })?;
     let latency_s = t0.elapsed().as_secs_f64();
     s.metrics.plan_latency_s.observe(latency_s);
-    s.plan_log.record(plan_log_entry(&job, &resp, latency_s));
+    s.plan_log
+        .record(plan_log_entry(&req, &job, &resp, latency_s));
     crate::live::plan_answered(s, &req, &job, &resp, latency_s);
     Ok(Json(resp))
 }
@@ -332,7 +370,12 @@ fn snake<T: serde::Serialize>(value: &T) -> String {
 }
 
 /// The plan log's record of an answered plan.
-fn plan_log_entry(job: &PlanJob, resp: &PlanResponse, latency_s: f64) -> PlanLogEntry {
+fn plan_log_entry(
+    req: &PlanRequest,
+    job: &PlanJob,
+    resp: &PlanResponse,
+    latency_s: f64,
+) -> PlanLogEntry {
     let issued_at_ms = DateTime::parse_from_rfc3339(&resp.issued_at)
         .map_or_else(|_| ems_store::now_ms(), |t| t.timestamp_millis());
     PlanLogEntry {
@@ -356,6 +399,13 @@ fn plan_log_entry(job: &PlanJob, resp: &PlanResponse, latency_s: f64) -> PlanLog
         rule_source: snake(&resp.rule_source),
         expected_cost_usd: resp.cost.total_usd,
         latency_ms: latency_s * 1e3,
+        trip_start: Some(req.trip_start.clone()),
+        trip_progress: req.trip_progress.map(|p| TripProgressRecord {
+            fallback_s: p.fallback_s,
+            rejected_plans: p.rejected_plans,
+            plans_installed: p.plans_installed,
+            cost_usd: p.cost_usd,
+        }),
     }
 }
 
@@ -909,6 +959,13 @@ pub async fn list_plans(
                 plf_used: e.plf_used,
                 expected_cost_usd: e.expected_cost_usd,
                 latency_ms: e.latency_ms,
+                trip_start: e.trip_start,
+                trip_progress: e.trip_progress.map(|p| TripProgress {
+                    fallback_s: p.fallback_s,
+                    rejected_plans: p.rejected_plans,
+                    plans_installed: p.plans_installed,
+                    cost_usd: p.cost_usd,
+                }),
             })
         })
         .collect::<AppResult<Vec<_>>>()?;
@@ -1113,6 +1170,11 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
         crate::observations::post_boardings,
         crate::observations::post_weather,
         crate::observations::get_counts,
+        crate::fleet::fleet,
+        crate::fleet::bus,
+        crate::fleet::plf,
+        crate::fleet::service,
+        crate::events::events,
         healthz,
         readyz,
         metrics
@@ -1160,7 +1222,21 @@ pub async fn metrics(State(s): State<Arc<AppState>>) -> Response {
         PlanLogList,
         ErrorBody,
         ems_api::ErrorDetail,
-        Health
+        Health,
+        ems_api::TripProgress,
+        crate::fleet::FleetView,
+        crate::fleet::FleetBus,
+        crate::fleet::BusStatus,
+        crate::fleet::CurrentTrip,
+        crate::fleet::LastTrip,
+        crate::fleet::BusDetail,
+        crate::fleet::TripPlan,
+        crate::fleet::PlfView,
+        crate::fleet::ServiceView,
+        crate::live::Trace,
+        crate::live::PlfHour,
+        crate::live::ServiceSample,
+        crate::events::Event
     ))
 )]
 pub struct ApiDoc;

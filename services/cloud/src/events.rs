@@ -34,7 +34,7 @@ pub const CAPACITY: usize = 1024;
 const KEEP_ALIVE: Duration = Duration::from_secs(15);
 
 /// Something that happened in the service, as the dashboard sees it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Event {
     /// A plan was answered.
@@ -190,6 +190,10 @@ pub fn event_stream(hub: &EventHub) -> impl Stream<Item = Result<SseEvent, Infal
 
 /// Live events (server-sent events: `hello`, then `plan_issued`, `trip_reported`,
 /// `overload`, …; each `data` is the JSON event with its `type`). Role: viewer or admin.
+#[utoipa::path(get, path = "/v1/events", security(("bearer" = [])), responses(
+    (status = 200, description = "A stream of server-sent events: `hello`, then one per `Event` (the SSE event name is its `type`, its `data` the JSON `Event`), and `lagged` (`{\"missed\": n}`) when the stream fell behind", content_type = "text/event-stream", body = String),
+    (status = 401, description = "No valid bearer token", body = ems_api::ErrorBody),
+    (status = 403, description = "The token's role may not read events", body = ems_api::ErrorBody)))]
 pub async fn events(
     State(s): State<Arc<AppState>>,
 ) -> Sse<impl Stream<Item = Result<SseEvent, Infallible>>> {

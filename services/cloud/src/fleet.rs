@@ -1,12 +1,15 @@
 //! The dashboard's data endpoints: `GET /v1/fleet` (every bus seen in the last hour, from
 //! the shared store's plan log and trip reports), `GET /v1/fleet/{bus_id}` (one bus's
-//! current trip), `GET /v1/fleet/plf` (PLF by hour, predicted vs observed, per route) and
+//! current trip), `GET /v1/plf-by-hour` (PLF by hour, predicted vs observed, per route) and
 //! `GET /v1/service/samples` (the service's health over the last hour). Role: viewer or admin.
 //!
-//! What a bus sends today: its state and (optionally) its measured PLF with every plan
-//! request, its trip's fallback seconds, refused plans and cost in the trip report at the end
-//! of the trip. So the table's fallback, refusals and cost are those of the bus's last
-//! reported trip and the sum over the last hour; the state and PLF are those of its last plan.
+//! What a bus sends: its state, (optionally) its measured PLF and (optionally) its trip's
+//! progress — fallback seconds, refused and installed plans, cost so far — with every plan
+//! request; the trip's totals in the trip report at the end of the trip. The plan log keeps
+//! each answered request's state and progress, so the table's current trip is that of the
+//! bus's last answered plan request, read from the shared store like the rest of the table
+//! (every replica behind a balancer shows the same); the last reported trip and the last
+//! hour's sums come from the trip reports.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -14,6 +17,7 @@ use std::sync::Arc;
 use axum::extract::{Path, State};
 use axum::Json;
 use serde::Serialize;
+use utoipa::ToSchema;
 
 use crate::error::ApiError;
 use crate::live::{PlfHour, ServiceSample, Trace, SAMPLE_EVERY};
@@ -36,7 +40,7 @@ const FLEET_TRIPS: u32 = 10_000;
 const BUS_PLANS: u32 = 1000;
 
 /// The bus's last reported trip.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct LastTrip {
     pub trip_id: String,
     pub route_id: String,
@@ -51,14 +55,34 @@ pub struct LastTrip {
     pub observed_plf: Option<f64>,
 }
 
+/// The trip a bus is driving, as its last answered plan request said: the trip's running
+/// counters up to that request's position (`PlanRequest::trip_progress`).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct CurrentTrip {
+    /// When the trip started, RFC 3339 as the bus sent it.
+    pub trip_start: String,
+    /// Trip position of the request the counters came with, s.
+    pub position_s: f64,
+    /// When that request was answered, RFC 3339 (UTC).
+    pub updated_at: String,
+    /// Seconds on the pure rule (no valid plan) so far, s.
+    pub fallback_s: f64,
+    /// Plans the bus refused so far, all reasons.
+    pub rejected_plans: u64,
+    /// Plans the bus installed so far.
+    pub plans_installed: u64,
+    /// Cost so far as driven (aging + electric + penalty, before settling SOC_sc), USD.
+    pub cost_usd: f64,
+}
+
 /// How a bus stands, worst first.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum BusStatus {
     /// No plan for longer than [`LOST_CONTACT_S`].
     LostContact,
-    /// Its last trip drove on the pure rule for a while, or refused plans, or the cloud had no
-    /// rule to send.
+    /// Its current trip (else its last reported trip) drove on the pure rule for a while, or
+    /// refused plans, or the cloud had no rule to send.
     FellBack,
     /// On plans.
     Planned,
@@ -67,7 +91,7 @@ pub enum BusStatus {
 }
 
 /// One row of the fleet table.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct FleetBus {
     pub bus_id: String,
     pub status: BusStatus,
@@ -91,6 +115,9 @@ pub struct FleetBus {
     /// Age of the last plan, s.
     pub last_plan_age_s: Option<f64>,
     pub plans_last_hour: u64,
+    /// The trip it is driving, from the progress sent with its last plan request; none when
+    /// that request carried no progress (an older client) or the trip has been reported since.
+    pub current_trip: Option<CurrentTrip>,
     pub last_trip: Option<LastTrip>,
     pub trips_last_hour: u64,
     /// Settled cost of the trips reported in the last hour, USD.
@@ -100,7 +127,7 @@ pub struct FleetBus {
 }
 
 /// `GET /v1/fleet`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct FleetView {
     /// RFC 3339 (UTC).
     pub generated_at: String,
@@ -115,6 +142,17 @@ fn rfc3339_ms(ms: i64) -> String {
         .to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
 }
 
+/// Whether two RFC 3339 times are the same instant (the same text when either does not parse).
+fn same_time(a: &str, b: &str) -> bool {
+    match (
+        chrono::DateTime::parse_from_rfc3339(a),
+        chrono::DateTime::parse_from_rfc3339(b),
+    ) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    }
+}
+
 /// The fleet table from plan-log entries and trip reports (both newest first).
 pub fn fleet_view(
     now_ms: i64,
@@ -122,6 +160,8 @@ pub fn fleet_view(
     trips: &[ems_store::TripRecord],
 ) -> FleetView {
     let mut buses: HashMap<&str, FleetBus> = HashMap::new();
+    // Per bus: the trip of its newest plan, and when the progress shown was answered (ms).
+    let mut trip_of: HashMap<&str, (Option<&str>, i64)> = HashMap::new();
     let blank = |bus_id: &str, route_id: &str| FleetBus {
         bus_id: bus_id.to_owned(),
         status: BusStatus::ReportOnly,
@@ -139,6 +179,7 @@ pub fn fleet_view(
         last_plan_at: None,
         last_plan_age_s: None,
         plans_last_hour: 0,
+        current_trip: None,
         last_trip: None,
         trips_last_hour: 0,
         cost_last_hour_usd: 0.0,
@@ -149,6 +190,25 @@ pub fn fleet_view(
             .entry(&p.bus_id)
             .or_insert_with(|| blank(&p.bus_id, &p.route_id));
         b.plans_last_hour += 1;
+        // The current trip is the newest plan's; its progress the newest sent for that trip
+        // (a request without progress does not hide what an earlier one of the trip said).
+        let (trip, progress_ms) = trip_of
+            .entry(&p.bus_id)
+            .or_insert((p.trip_start.as_deref(), 0));
+        if b.current_trip.is_none() && trip.is_some() && p.trip_start.as_deref() == *trip {
+            if let (Some(start), Some(progress)) = (&p.trip_start, p.trip_progress) {
+                *progress_ms = p.issued_at_ms;
+                b.current_trip = Some(CurrentTrip {
+                    trip_start: start.clone(),
+                    position_s: p.position_s,
+                    updated_at: rfc3339_ms(p.issued_at_ms),
+                    fallback_s: progress.fallback_s,
+                    rejected_plans: progress.rejected_plans,
+                    plans_installed: progress.plans_installed,
+                    cost_usd: progress.cost_usd,
+                });
+            }
+        }
         if b.last_plan_at.is_some() {
             continue;
         }
@@ -171,6 +231,16 @@ pub fn fleet_view(
             .entry(&t.bus_id)
             .or_insert_with(|| blank(&t.bus_id, &t.route_id));
         b.trips_last_hour += 1;
+        // A report of the current trip, received after its progress: that trip is over.
+        let reported = b.current_trip.as_ref().is_some_and(|c| {
+            same_time(&c.trip_start, &t.trip_start)
+                && trip_of
+                    .get(t.bus_id.as_str())
+                    .is_some_and(|(_, ms)| t.received_at_ms >= *ms)
+        });
+        if reported {
+            b.current_trip = None;
+        }
         b.cost_last_hour_usd += t.settled_usd;
         b.fallback_last_hour_s += t.fallback_s;
         if b.last_trip.is_none() {
@@ -191,11 +261,13 @@ pub fn fleet_view(
     let mut buses: Vec<FleetBus> = buses
         .into_values()
         .map(|mut b| {
-            let fell_back = b
-                .last_trip
-                .as_ref()
-                .is_some_and(|t| t.fallback_s > 0.0 || t.rejected_plans > 0)
-                || b.rule_source.as_deref() == Some("unavailable");
+            // What the bus says of the trip it drives, else what it said of the last one.
+            let trip_fell_back = match (&b.current_trip, &b.last_trip) {
+                (Some(c), _) => c.fallback_s > 0.0 || c.rejected_plans > 0,
+                (None, Some(t)) => t.fallback_s > 0.0 || t.rejected_plans > 0,
+                (None, None) => false,
+            };
+            let fell_back = trip_fell_back || b.rule_source.as_deref() == Some("unavailable");
             b.status = match b.last_plan_age_s {
                 None => BusStatus::ReportOnly,
                 Some(age) if age > LOST_CONTACT_S => BusStatus::LostContact,
@@ -214,7 +286,13 @@ pub fn fleet_view(
 }
 
 /// Every bus seen in the last hour: its route, vehicle type, last state, PLF predicted and
-/// observed, last plan, and what its reported trips say. Role: viewer or admin.
+/// observed, last plan, its current trip so far, and what its reported trips say. Role:
+/// viewer or admin.
+#[utoipa::path(get, path = "/v1/fleet", security(("bearer" = [])), responses(
+    (status = 200, description = "The fleet table, by bus id", body = FleetView),
+    (status = 401, description = "No valid bearer token", body = ems_api::ErrorBody),
+    (status = 403, description = "The token's role may not read the fleet", body = ems_api::ErrorBody),
+    (status = 503, description = "The store is unavailable", body = ems_api::ErrorBody)))]
 pub async fn fleet(State(s): State<Arc<AppState>>) -> Result<Json<FleetView>, ApiError> {
     let now = ems_store::now_ms();
     let since = Some(now - SEEN_WINDOW_MS);
@@ -240,7 +318,7 @@ pub async fn fleet(State(s): State<Arc<AppState>>) -> Result<Json<FleetView>, Ap
 }
 
 /// One plan of a bus's current trip, from the plan log.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct TripPlan {
     pub issued_at: String,
     pub position_s: f64,
@@ -258,7 +336,7 @@ pub struct TripPlan {
 }
 
 /// `GET /v1/fleet/{bus_id}`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct BusDetail {
     pub bus_id: String,
     pub route_id: Option<String>,
@@ -300,6 +378,15 @@ pub fn current_trip(plans: &[ems_store::PlanLogEntry]) -> Vec<TripPlan> {
 
 /// One bus's current trip: its plans (state sent, rule) and planned SOC_sc reference.
 /// Role: viewer or admin.
+#[utoipa::path(get, path = "/v1/fleet/{bus_id}", security(("bearer" = [])),
+    params(("bus_id" = String, Path, description = "The bus (1..=64 printable characters)")),
+    responses(
+        (status = 200, description = "The bus's current trip", body = BusDetail),
+        (status = 401, description = "No valid bearer token", body = ems_api::ErrorBody),
+        (status = 403, description = "The token's role may not read the fleet", body = ems_api::ErrorBody),
+        (status = 404, description = "No plan of this bus in the last hour", body = ems_api::ErrorBody),
+        (status = 422, description = "The bus id is invalid", body = ems_api::ErrorBody),
+        (status = 503, description = "The store is unavailable", body = ems_api::ErrorBody)))]
 pub async fn bus(
     State(s): State<Arc<AppState>>,
     Path(bus_id): Path<String>,
@@ -340,14 +427,19 @@ pub async fn bus(
     }))
 }
 
-/// `GET /v1/fleet/plf`.
-#[derive(Debug, Clone, Serialize)]
+/// `GET /v1/plf-by-hour`.
+#[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct PlfView {
     /// By route, then hour of the trips' start (the buses' local time); the last day's trips.
     pub hours: Vec<PlfHour>,
 }
 
-/// PLF by hour of the trip, predicted vs observed, per route. Role: viewer or admin.
+/// PLF by hour of the trip, predicted vs observed, per route (what this replica saw). Role:
+/// viewer or admin.
+#[utoipa::path(get, path = "/v1/plf-by-hour", security(("bearer" = [])), responses(
+    (status = 200, description = "PLF by route and hour of the trips' start", body = PlfView),
+    (status = 401, description = "No valid bearer token", body = ems_api::ErrorBody),
+    (status = 403, description = "The token's role may not read the fleet", body = ems_api::ErrorBody)))]
 pub async fn plf(State(s): State<Arc<AppState>>) -> Json<PlfView> {
     Json(PlfView {
         hours: s.live.plf_by_hour(),
@@ -355,15 +447,19 @@ pub async fn plf(State(s): State<Arc<AppState>>) -> Json<PlfView> {
 }
 
 /// `GET /v1/service/samples`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct ServiceView {
     pub sample_every_s: f64,
     /// The last hour, oldest first; the last one is the current, shorter window.
     pub samples: Vec<ServiceSample>,
 }
 
-/// The service's plans/s, p99 latency, cache hit rate and queue depth over the last hour.
-/// Role: viewer or admin.
+/// The service's plans/s, p99 latency, cache hit rate and queue depth over the last hour
+/// (this replica's). Role: viewer or admin.
+#[utoipa::path(get, path = "/v1/service/samples", security(("bearer" = [])), responses(
+    (status = 200, description = "One sample per 10 s, oldest first", body = ServiceView),
+    (status = 401, description = "No valid bearer token", body = ems_api::ErrorBody),
+    (status = 403, description = "The token's role may not read the service's health", body = ems_api::ErrorBody)))]
 pub async fn service(State(s): State<Arc<AppState>>) -> Json<ServiceView> {
     Json(ServiceView {
         sample_every_s: SAMPLE_EVERY.as_secs_f64(),
@@ -397,6 +493,8 @@ mod tests {
             rule_source: source.into(),
             expected_cost_usd: 1.0,
             latency_ms: 2.0,
+            trip_start: None,
+            trip_progress: None,
         }
     }
 
@@ -446,6 +544,46 @@ mod tests {
         assert_eq!(c.cost_last_hour_usd, 0.3);
         assert_eq!(v.buses[3].status, BusStatus::ReportOnly);
         assert_eq!(v.buses[3].observed_plf, Some(0.5));
+    }
+
+    fn with_progress(
+        mut p: ems_store::PlanLogEntry,
+        trip_start: &str,
+        cost_usd: Option<f64>,
+    ) -> ems_store::PlanLogEntry {
+        p.trip_start = Some(trip_start.into());
+        p.trip_progress = cost_usd.map(|cost_usd| ems_store::TripProgressRecord {
+            fallback_s: 0.0,
+            rejected_plans: 0,
+            plans_installed: 1,
+            cost_usd,
+        });
+        p
+    }
+
+    #[test]
+    fn the_current_trip_is_the_newest_plans_and_keeps_the_newest_progress_sent_for_it() {
+        let now = 1_000_000;
+        let (t1, t2) = ("2014-11-03T08:00:00+08:00", "2014-11-03T09:00:00+08:00");
+        let plans = vec![
+            // a: the newest request of the trip carried no progress, an older one did.
+            with_progress(plan("a", now - 1000, 180.0, "fitted"), t1, None),
+            with_progress(plan("a", now - 2000, 120.0, "fitted"), t1, Some(0.2)),
+            with_progress(plan("a", now - 3000, 60.0, "fitted"), t1, Some(0.1)),
+            // b: a new trip without progress hides the last trip's.
+            with_progress(plan("b", now - 1000, 10.0, "fitted"), t2, None),
+            with_progress(plan("b", now - 2000, 900.0, "fitted"), t1, Some(3.0)),
+            // c: reported since (the same instant written in UTC): the trip is over.
+            with_progress(plan("c", 500, 60.0, "fitted"), t1, Some(0.5)),
+        ];
+        let mut report = trip("c", 0.0);
+        report.trip_start = "2014-11-03T00:00:00Z".into();
+        let v = fleet_view(now, &plans, &[report]);
+        let a = v.buses[0].current_trip.as_ref().unwrap();
+        assert_eq!((a.position_s, a.cost_usd), (120.0, 0.2));
+        assert_eq!(v.buses[1].current_trip, None);
+        assert_eq!(v.buses[2].current_trip, None);
+        assert!(v.buses[2].last_trip.is_some());
     }
 
     #[test]

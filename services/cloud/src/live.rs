@@ -40,7 +40,7 @@ const LAT_GROWTH: f64 = 1.1;
 const LAT_BUCKETS: usize = 200;
 
 /// One sample of the service's health.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ServiceSample {
     /// End of the sample's window, ms since the epoch.
     pub t_ms: i64,
@@ -115,7 +115,7 @@ fn overloads(m: &Metrics) -> u64 {
 }
 
 /// A bus's planned SOC_sc reference over its current trip.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct Trace {
     pub route_id: String,
     /// When the latest plan was recorded, ms since the epoch.
@@ -137,7 +137,7 @@ struct PlfSums {
 }
 
 /// One route's PLF at one hour of the day (hour of the trip's start, the bus's local time).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct PlfHour {
     pub route_id: String,
     pub hour: u32,

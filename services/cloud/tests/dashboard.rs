@@ -235,6 +235,143 @@ async fn a_plan_and_a_trip_report_reach_every_view_and_the_event_stream() {
     srv.stop().await.unwrap();
 }
 
+/// `/v1/fleet` once `bus`'s newest plan in the (batched) plan log is the one at `position_s`.
+async fn fleet_when_logged(srv: &TestServer, bus: &str, position_s: f64) -> Value {
+    for _ in 0..600 {
+        let (status, v) = get_as(srv, "/v1/fleet", Some(VIEWER)).await;
+        assert_eq!(status, 200, "{v}");
+        let row = v["buses"]
+            .as_array()
+            .and_then(|b| b.iter().find(|b| b["bus_id"] == bus))
+            .cloned();
+        if let Some(row) = row.filter(|r| r["position_s"].as_f64() == Some(position_s)) {
+            return row;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    panic!("the plan of {bus} at {position_s} s never reached the fleet table");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_fleet_table_shows_the_current_trip_from_the_progress_polls_carry() {
+    let srv = TestServer::start(Config {
+        tokens: tokens(),
+        ..small_config()
+    })
+    .await;
+    let poll = |bus: &str, position_s: f64, trip_start: &str, progress: Option<Value>| {
+        let mut req = plan_request(bus, position_s, 0.8);
+        req["trip_start"] = json!(trip_start);
+        if let Some(p) = progress {
+            req["trip_progress"] = p;
+        }
+        req
+    };
+    let trip_1 = "2014-11-03T08:00:00+08:00";
+    let zero =
+        json!({"fallback_s": 0.0, "rejected_plans": 0, "plans_installed": 0, "cost_usd": 0.0});
+    let (status, v) = post_as(
+        &srv,
+        "/v1/plan",
+        FLEET,
+        &poll("bus-1", 0.0, trip_1, Some(zero.clone())),
+    )
+    .await;
+    assert_eq!(status, 200, "{v}");
+    let row = fleet_when_logged(&srv, "bus-1", 0.0).await;
+    assert_eq!(row["status"], "planned", "{row}");
+    assert_eq!(row["current_trip"]["cost_usd"], 0.0, "{row}");
+
+    // Two minutes on: it fell back 3 s and refused a plan.
+    let progress =
+        json!({"fallback_s": 3.0, "rejected_plans": 1, "plans_installed": 2, "cost_usd": 0.42});
+    let (status, v) = post_as(
+        &srv,
+        "/v1/plan",
+        FLEET,
+        &poll("bus-1", 120.0, trip_1, Some(progress)),
+    )
+    .await;
+    assert_eq!(status, 200, "{v}");
+    // An old client, without progress: served, and its row has no current trip.
+    let (status, v) = post_as(
+        &srv,
+        "/v1/plan",
+        FLEET,
+        &poll("bus-old", 60.0, trip_1, None),
+    )
+    .await;
+    assert_eq!(status, 200, "{v}");
+    let row = fleet_when_logged(&srv, "bus-1", 120.0).await;
+    let c = &row["current_trip"];
+    assert_eq!(
+        (c["trip_start"].as_str(), c["position_s"].as_f64()),
+        (Some(trip_1), Some(120.0)),
+        "{row}"
+    );
+    assert_eq!(c["fallback_s"], 3.0);
+    assert_eq!(c["rejected_plans"], 1);
+    assert_eq!(c["plans_installed"], 2);
+    assert_eq!(c["cost_usd"], 0.42);
+    assert!(c["updated_at"].is_string());
+    assert_eq!(
+        row["status"], "fell_back",
+        "its current trip fell back: {row}"
+    );
+    assert_eq!(row["last_trip"], Value::Null);
+    let old = fleet_when_logged(&srv, "bus-old", 60.0).await;
+    assert_eq!(old["current_trip"], Value::Null, "{old}");
+    assert_eq!(old["status"], "planned");
+    // The plan log keeps the progress too.
+    let (_, plans) = get_as(&srv, "/v1/plans?bus_id=bus-1&limit=1", Some(VIEWER)).await;
+    assert_eq!(
+        plans["plans"][0]["trip_progress"]["cost_usd"], 0.42,
+        "{plans}"
+    );
+    assert_eq!(plans["plans"][0]["trip_start"], trip_1);
+
+    // The trip is reported: it is over, the table shows it as the last trip.
+    let trip = json!({
+        "bus_id": "bus-1", "trip_id": "trip-1", "route_id": "synthetic-1",
+        "trip_start": trip_1, "from_s": 0.0, "to_s": 1314.0,
+        "cost": {"aging_usd": 1.0, "electric_usd": 0.5, "penalty_usd": 0.0},
+        "settled_usd": 1.6, "fallback_s": 5.0, "rejected_plans": {"stale": 1},
+        "plans_installed": 20
+    });
+    let (status, ack) = post_as(&srv, "/v1/trips", FLEET, &trip).await;
+    assert_eq!(status, 201, "{ack}");
+    let (_, v) = get_as(&srv, "/v1/fleet", Some(VIEWER)).await;
+    let row = v["buses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|b| b["bus_id"] == "bus-1")
+        .unwrap();
+    assert_eq!(row["current_trip"], Value::Null, "{row}");
+    assert_eq!(row["last_trip"]["fallback_s"], 5.0);
+    assert_eq!(row["status"], "fell_back", "from its last trip");
+
+    // The next trip starts from zero: a new trip_start resets the counters.
+    let trip_2 = "2014-11-03T09:00:00+08:00";
+    let (status, v) = post_as(
+        &srv,
+        "/v1/plan",
+        FLEET,
+        &poll("bus-1", 30.0, trip_2, Some(zero)),
+    )
+    .await;
+    assert_eq!(status, 200, "{v}");
+    let row = fleet_when_logged(&srv, "bus-1", 30.0).await;
+    assert_eq!(row["current_trip"]["trip_start"], trip_2, "{row}");
+    assert_eq!(row["current_trip"]["fallback_s"], 0.0);
+    assert_eq!(row["current_trip"]["rejected_plans"], 0);
+    assert_eq!(
+        row["status"], "planned",
+        "the current trip is clean, whatever the last one did"
+    );
+    srv.stop().await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_plan_refused_for_overload_is_an_event() {
     let srv = std::sync::Arc::new(

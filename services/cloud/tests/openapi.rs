@@ -37,12 +37,23 @@ fn the_document_names_every_endpoint() {
         "/healthz",
         "/readyz",
         "/metrics",
+        "/v1/fleet",
+        "/v1/fleet/{bus_id}",
+        "/v1/plf-by-hour",
+        "/v1/service/samples",
+        "/v1/events",
     ] {
         assert!(doc["paths"].get(p).is_some(), "{p} missing");
     }
     assert!(doc["components"]["schemas"].get("PlanResponse").is_some());
     let plan = &doc["components"]["schemas"]["PlanResponse"]["properties"];
     assert!(plan.get("route_version").is_some() && plan.get("model_version").is_some());
+    let request = &doc["components"]["schemas"]["PlanRequest"]["properties"];
+    assert!(request.get("trip_progress").is_some());
+    let bus = &doc["components"]["schemas"]["FleetBus"]["properties"];
+    assert!(bus.get("current_trip").is_some() && bus.get("last_trip").is_some());
+    let events = &doc["paths"]["/v1/events"]["get"]["responses"]["200"]["content"];
+    assert!(events.get("text/event-stream").is_some(), "{events}");
 }
 
 #[test]

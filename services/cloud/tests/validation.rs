@@ -70,6 +70,64 @@ async fn each_bad_plan_field_is_named() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_bad_trip_progress_field_is_named_and_an_old_client_without_it_is_served() {
+    let srv = TestServer::start(small_config()).await;
+    let good =
+        json!({"fallback_s": 3.0, "rejected_plans": 1, "plans_installed": 2, "cost_usd": 0.4});
+    // At 120 s into the trip (steps of 1 s): at most 121 s on the rule, 121 plans.
+    let cases: Vec<(&str, Value)> = vec![
+        ("fallback_s", json!(-1.0)),
+        ("fallback_s", json!(121.5)),
+        ("fallback_s", json!(1e300)),
+        ("fallback_s", json!("long")),
+        ("cost_usd", json!(-0.01)),
+        ("rejected_plans", json!(-1)),
+        ("rejected_plans", json!(122)),
+        ("plans_installed", json!(1.5)),
+        ("plans_installed", json!(10_000)),
+        ("cost", json!(0.4)),
+    ];
+    for (field, value) in cases {
+        let mut req = plan_request("bus-1", 120.0, 0.8);
+        let mut progress = good.clone();
+        progress[field] = value.clone();
+        req["trip_progress"] = progress;
+        let (s, _, v) = srv.post("/v1/plan", &req).await;
+        let named = format!("trip_progress.{field}");
+        assert_error(s, &v, 422, Some(&named));
+        assert!(
+            v["error"]["message"].as_str().unwrap().contains(field),
+            "the reason names the field: {v}"
+        );
+        println!(
+            "trip_progress.{field} = {value}: {s} {}",
+            v["error"]["message"]
+        );
+    }
+    let mut req = plan_request("bus-1", 120.0, 0.8);
+    req["trip_progress"] = json!({"fallback_s": 3.0, "rejected_plans": 1, "plans_installed": 2});
+    let (s, _, v) = srv.post("/v1/plan", &req).await;
+    assert_error(s, &v, 422, Some("trip_progress.cost_usd"));
+    assert_eq!(
+        srv.state.metrics.dp_solves.get(),
+        0,
+        "no bad progress reached the solver"
+    );
+    // The limits are the trip's: 121 s on the rule at 120 s is one step of slack, accepted.
+    let mut req = plan_request("bus-1", 120.0, 0.8);
+    req["trip_progress"] =
+        json!({"fallback_s": 121.0, "rejected_plans": 121, "plans_installed": 0, "cost_usd": 0.0});
+    let (s, _, v) = srv.post("/v1/plan", &req).await;
+    assert_eq!(s, 200, "{v}");
+    // A client that predates the field is answered as before.
+    let (s, _, v) = srv
+        .post("/v1/plan", &plan_request("bus-2", 120.0, 0.8))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    srv.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_bodies_get_json_errors_not_5xx() {
     let srv = TestServer::start(Config {
         body_limit_bytes: 64 * 1024,
