@@ -167,8 +167,9 @@ function downsample(points, max) {
 function sortValue(b, key) {
   switch (key) {
     case "status": return STATUS_RANK[b.status];
-    case "fallback": return b.last_trip ? b.last_trip.fallback_s : -1;
-    case "rejected": return b.last_trip ? b.last_trip.rejected_plans : -1;
+    case "fallback": return b.current_trip ? b.current_trip.fallback_s : -1;
+    case "rejected": return b.current_trip ? b.current_trip.rejected_plans : -1;
+    case "cost_so_far": return b.current_trip ? b.current_trip.cost_usd : -1;
     default: {
       const v = b[key];
       return v === null || v === undefined ? -Infinity : v;
@@ -188,13 +189,16 @@ function renderFleet() {
   const tbody = $("#fleet-table tbody");
   const rows = buses.map((b) => {
     const tr = el("tr", { "data-bus-id": b.bus_id, class: "status-" + b.status });
-    const t = b.last_trip;
+    // The trip the bus is driving, as of its last plan request (null: no progress sent).
+    const t = b.current_trip;
     const cells = [
       [b.bus_id, ""], [STATUS_TEXT[b.status] || b.status, "status"], [b.route_id, ""],
       [b.vehicle_type || "–", ""], [pct(b.soc_sc), "num"], [pct(b.soc_bat), "num"],
       [pct(b.soh), "num"], [pct(b.predicted_plf), "num"], [pct(b.observed_plf), "num"],
       [age(b.last_plan_age_s), "num"], [b.plf_source || "–", ""], [b.rule_source || "–", ""],
-      [t ? t.fallback_s.toFixed(0) + " s" : "–", "num"], [t ? String(t.rejected_plans) : "–", "num"],
+      [t ? t.fallback_s.toFixed(0) + " s" : "–", "num fallback"],
+      [t ? String(t.rejected_plans) : "–", "num rejected"],
+      [t ? "$" + t.cost_usd.toFixed(3) : "–", "num cost-so-far"],
       ["$" + b.cost_last_hour_usd.toFixed(2), "num"],
     ];
     for (const [text, cls] of cells) tr.appendChild(el("td", cls ? { class: cls } : {}, text));

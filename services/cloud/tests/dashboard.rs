@@ -1,6 +1,7 @@
 //! The dashboard's endpoints over HTTP: the page is open and loads only its own assets; its
 //! data needs a viewer or admin token; a plan and a trip report show up in `/v1/fleet`, the
-//! bus's detail, the PLF by hour, the service samples, and on the live event stream; an
+//! bus's detail, the PLF by hour, the service samples, and on the live event stream; the
+//! progress polls carry is the fleet table's current trip until the trip is reported; an
 //! overload refusal is an event too.
 
 mod common;

@@ -1,8 +1,8 @@
 //! The dashboard in a real browser: the cloud (authenticated) and a small fleet run, headless
 //! Chromium opens the page, a viewer token is typed in, and the test checks that the fleet
-//! table lists the running buses, that every view's charts draw data, that a live event
-//! arrives and changes the page, that the page fits a phone held sideways, and that the
-//! browser saw no console error. Screenshots of each view are saved (in `EMS_SCREENSHOT_DIR`
+//! table lists the running buses with their current trip's cost so far, that every view's
+//! charts draw data, that a live event arrives and changes the page, that the page fits a
+//! phone held sideways, and that the browser saw no console error. Screenshots of each view are saved (in `EMS_SCREENSHOT_DIR`
 //! when set, e.g. `docs/dashboard`, else under the target directory).
 //!
 //! `EMS_BROWSER_WARMUP_S` (default 0) lets the fleet run that long before the browser opens,
@@ -72,6 +72,26 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
         &listed, expected,
         "the table lists exactly the running buses"
     );
+
+    // The current trip's columns: a running bus's cost so far is filled in from the progress
+    // its polls carry (a dollar amount, not the dash of a bus without progress).
+    let header = s
+        .eval("return [...document.querySelectorAll('#fleet-table th')].map(th => th.dataset.key)")
+        .await?;
+    let header: Vec<String> = serde_json::from_value(header)?;
+    for key in ["fallback", "rejected", "cost_so_far"] {
+        assert!(header.iter().any(|k| k == key), "no {key} column: {header:?}");
+    }
+    let filled = s
+        .wait_for(
+            "a running bus's current-trip cost",
+            "const cells = [...document.querySelectorAll('#fleet-table tbody tr[data-bus-id] td.cost-so-far')]
+                 .map(td => td.textContent).filter(t => /^\$\d+\.\d{3}$/.test(t));
+             return cells.length > 0 ? cells : null;",
+            WAIT,
+        )
+        .await?;
+    assert!(filled.as_array().is_some_and(|c| !c.is_empty()), "{filled}");
 
     // The token is kept for the session and never put in the address.
     let href = s.eval("return location.href").await?;
