@@ -85,7 +85,7 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
     let filled = s
         .wait_for(
             "a running bus's current-trip cost",
-            "const cells = [...document.querySelectorAll('#fleet-table tbody tr[data-bus-id] td.cost-so-far')]
+            r"const cells = [...document.querySelectorAll('#fleet-table tbody tr[data-bus-id] td.cost-so-far')]
                  .map(td => td.textContent).filter(t => /^\$\d+\.\d{3}$/.test(t));
              return cells.length > 0 ? cells : null;",
             WAIT,
