@@ -74,19 +74,23 @@ async fn drive(s: &Session, url: &str, expected: &BTreeSet<String>) -> anyhow::R
     );
 
     // The current trip's columns: a running bus's cost so far is filled in from the progress
-    // its polls carry (a dollar amount, not the dash of a bus without progress).
+    // its polls carry (a dollar amount, not the dash of a bus without progress), and grows
+    // past zero once it has driven between two polls.
     let header = s
         .eval("return [...document.querySelectorAll('#fleet-table th')].map(th => th.dataset.key)")
         .await?;
     let header: Vec<String> = serde_json::from_value(header)?;
     for key in ["fallback", "rejected", "cost_so_far"] {
-        assert!(header.iter().any(|k| k == key), "no {key} column: {header:?}");
+        assert!(
+            header.iter().any(|k| k == key),
+            "no {key} column: {header:?}"
+        );
     }
     let filled = s
         .wait_for(
-            "a running bus's current-trip cost",
+            "a running bus's current-trip cost above zero",
             r"const cells = [...document.querySelectorAll('#fleet-table tbody tr[data-bus-id] td.cost-so-far')]
-                 .map(td => td.textContent).filter(t => /^\$\d+\.\d{3}$/.test(t));
+                 .map(td => td.textContent).filter(t => /^\$\d+\.\d{3}$/.test(t) && Number(t.slice(1)) > 0);
              return cells.length > 0 ? cells : null;",
             WAIT,
         )
