@@ -528,3 +528,42 @@ fn the_ingress_hashes_plans_on_the_route() {
         .get("nginx.ingress.kubernetes.io/upstream-hash-by")
         .is_none());
 }
+
+/// The instructions of a Dockerfile's `build` stage (its `FROM … AS build` line up to the next
+/// `FROM`), comments and blank lines left out: what the layer cache keys on.
+fn build_stage(file: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(deploy_dir().join(file)).unwrap();
+    let mut lines = text
+        .lines()
+        .map(str::trim)
+        .skip_while(|l| !(l.starts_with("FROM ") && l.ends_with(" AS build")));
+    let from = lines
+        .next()
+        .unwrap_or_else(|| panic!("{file} has no `FROM … AS build` stage"));
+    std::iter::once(from.to_string())
+        .chain(
+            lines
+                .take_while(|l| !l.starts_with("FROM "))
+                .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                .map(str::to_string),
+        )
+        .collect()
+}
+
+#[test]
+fn cloud_and_bus_dockerfiles_share_their_build_stage() {
+    // The second image's build takes the stage from the layer cache only when it is the same
+    // instruction for instruction; one edited alone would compile the workspace twice (about
+    // four more minutes of a fresh build on 2 cores, README "Deployment").
+    let cloud = build_stage("Dockerfile.cloud");
+    let bus = build_stage("Dockerfile.bus");
+    assert_eq!(
+        cloud, bus,
+        "the build stages of Dockerfile.cloud and Dockerfile.bus differ"
+    );
+    let run = cloud.join("\n");
+    assert!(
+        run.contains("-p ems-cloud -p ems-bus"),
+        "the shared build stage must build both binaries: {run}"
+    );
+}
