@@ -378,7 +378,8 @@ function onEvent(name, data) {
       what += " · model v" + e.candidate_version + (e.promoted ? " promoted" : " not promoted");
     }
   } catch (_) { /* keep the name */ }
-  $("#last-event").textContent = new Date().toLocaleTimeString() + " " + what;
+  // UTC like every other time on the page (the service's clock, not the viewer's zone).
+  $("#last-event").textContent = new Date().toISOString().slice(11, 19) + " UTC " + what;
   scheduleRefresh();
 }
 
