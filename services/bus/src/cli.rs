@@ -382,7 +382,7 @@ pub async fn execute(cli: Cli) -> anyhow::Result<()> {
             let timeout = Duration::from_secs(args.timeout_s);
             tokio::task::spawn_blocking(move || crate::health::probe(args.health_bind, timeout))
                 .await?
-                .map_err(|e| e.context("unhealthy"))?;
+                .map_err(|e| anyhow::Error::new(e).context("unhealthy"))?;
         }
     }
     Ok(())

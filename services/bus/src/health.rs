@@ -9,6 +9,7 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
 use ems_trip::RejectedPlans;
+use health_probe::ProbeError;
 use serde::Serialize;
 
 use crate::BusProbe;
@@ -106,49 +107,10 @@ pub async fn spawn(addr: SocketAddr, sources: Arc<HealthSources>) -> anyhow::Res
     Ok(local)
 }
 
-/// Where to connect for an endpoint bound to `bind`: an unspecified address (`0.0.0.0`,
-/// `[::]`) is checked on loopback.
-pub fn probe_addr(bind: SocketAddr) -> SocketAddr {
-    use std::net::{IpAddr, Ipv4Addr, Ipv6Addr};
-    let ip = match bind.ip() {
-        IpAddr::V4(ip) if ip.is_unspecified() => IpAddr::V4(Ipv4Addr::LOCALHOST),
-        IpAddr::V6(ip) if ip.is_unspecified() => IpAddr::V6(Ipv6Addr::LOCALHOST),
-        ip => ip,
-    };
-    SocketAddr::new(ip, bind.port())
-}
-
-/// `GET /healthz` on the endpoint bound to `bind` (blocking, one connection); `Ok` when it
-/// answers 200.
-pub fn probe(bind: SocketAddr, timeout: std::time::Duration) -> anyhow::Result<()> {
-    use std::io::{Read, Write};
-    let addr = probe_addr(bind);
-    let mut s = std::net::TcpStream::connect_timeout(&addr, timeout)
-        .with_context(|| format!("connecting to {addr}"))?;
-    s.set_read_timeout(Some(timeout))?;
-    s.set_write_timeout(Some(timeout))?;
-    s.write_all(
-        format!("GET /healthz HTTP/1.1\r\nhost: {addr}\r\nconnection: close\r\n\r\n").as_bytes(),
-    )
-    .with_context(|| format!("writing to {addr}"))?;
-    let mut head = Vec::new();
-    let mut buf = [0u8; 256];
-    while !head.contains(&b'\n') && head.len() < 1024 {
-        let n = s
-            .read(&mut buf)
-            .with_context(|| format!("reading from {addr}"))?;
-        if n == 0 {
-            break;
-        }
-        head.extend_from_slice(&buf[..n]);
-    }
-    let text = String::from_utf8_lossy(&head);
-    let status_line = text.lines().next().unwrap_or("").trim();
-    anyhow::ensure!(
-        status_line.starts_with("HTTP/1.") && status_line.split_whitespace().nth(1) == Some("200"),
-        "GET /healthz on {addr} answered `{status_line}`, not 200"
-    );
-    Ok(())
+/// `ems-bus healthcheck`: `GET /healthz` on the endpoint bound to `bind` (blocking, one
+/// connection; an unspecified address is checked on loopback); `Ok` when it answers 200.
+pub fn probe(bind: SocketAddr, timeout: std::time::Duration) -> Result<(), ProbeError> {
+    health_probe::probe(health_probe::probe_addr(bind), "/healthz", timeout)
 }
 
 #[cfg(test)]
@@ -192,9 +154,7 @@ mod tests {
             .await
             .unwrap()
             .unwrap_err();
-        assert!(e.to_string().contains("connecting to"), "{e}");
-        let any: SocketAddr = "0.0.0.0:9090".parse().unwrap();
-        assert_eq!(probe_addr(any).to_string(), "127.0.0.1:9090");
+        assert!(matches!(e, ProbeError::Connect { .. }), "{e}");
     }
 
     #[tokio::test]
