@@ -245,15 +245,7 @@ pub async fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
             client
                 .post(
                     "/v1/observations/weather",
-                    &json!({"rows": [{
-                        "date": date.to_string(),
-                        "weather_day": w.weather_day.english(),
-                        "weather_night": w.weather_night.english(),
-                        "temp_high_c": w.temp_high_c,
-                        "temp_low_c": w.temp_low_c,
-                        "wind_force_day": w.wind_force_day,
-                        "wind_force_night": w.wind_force_night,
-                    }]}),
+                    &json!({"rows": [ems_cloud::observations::weather_row(date, w)]}),
                 )
                 .await?;
             weather_posted += 1;

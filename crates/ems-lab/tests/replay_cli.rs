@@ -126,26 +126,19 @@ fn check_synthetic(v: &Value) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_replay_of_three_synthetic_days() {
-    let dir = tempfile::tempdir().unwrap();
-    write_synthetic(dir.path(), "2014-10-31".parse().unwrap());
-    let db = ScratchDatabase::sqlite();
-    let v = replay(
-        dir.path().to_owned(),
-        db.url.clone(),
-        "2014-10-24",
-        "2014-10-25",
-        "2014-10-27",
-    )
-    .await;
-    check_synthetic(&v);
+    replay_three_synthetic_days(&ScratchDatabase::sqlite()).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs EMS_TEST_DATABASE_URL"]
 async fn postgres_replay_of_three_synthetic_days() {
+    replay_three_synthetic_days(&ScratchDatabase::postgres().await).await;
+}
+
+/// Three synthetic days replayed against the cloud on `db`, checked by [`check_synthetic`].
+async fn replay_three_synthetic_days(db: &ScratchDatabase) {
     let dir = tempfile::tempdir().unwrap();
     write_synthetic(dir.path(), "2014-10-31".parse().unwrap());
-    let db = ScratchDatabase::postgres().await;
     let v = replay(
         dir.path().to_owned(),
         db.url.clone(),

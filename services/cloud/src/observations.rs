@@ -452,6 +452,20 @@ fn check_weather(
     }
 }
 
+/// A day of the weather table as the wire row of `POST /v1/observations/weather` (what a
+/// client of the service posts from a [`plf::WeatherTable`]).
+pub fn weather_row(date: NaiveDate, w: &plf::DailyWeather) -> WeatherRow {
+    WeatherRow {
+        date: date.to_string(),
+        weather_day: w.weather_day.english().into(),
+        weather_night: w.weather_night.english().into(),
+        temp_high_c: w.temp_high_c,
+        temp_low_c: w.temp_low_c,
+        wind_force_day: i64::from(w.wind_force_day),
+        wind_force_night: i64::from(w.wind_force_night),
+    }
+}
+
 /// Post daily weather records or forecasts: JSON rows (`date`, `weather_day`,
 /// `weather_night`, `temp_high_c`, `temp_low_c`, `wind_force_day`, `wind_force_night`) or the
 /// weather file's CSV (`Content-Type: text/csv`). A date's record replaces the stored one.
@@ -483,20 +497,7 @@ pub async fn post_weather(
                 Ok(table) => table
                     .iter()
                     .enumerate()
-                    .map(|(i, (d, w))| {
-                        (
-                            i as u64 + 2,
-                            WeatherRow {
-                                date: d.to_string(),
-                                weather_day: w.weather_day.english().into(),
-                                weather_night: w.weather_night.english().into(),
-                                temp_high_c: w.temp_high_c,
-                                temp_low_c: w.temp_low_c,
-                                wind_force_day: i64::from(w.wind_force_day),
-                                wind_force_night: i64::from(w.wind_force_night),
-                            },
-                        )
-                    })
+                    .map(|(i, (d, w))| (i as u64 + 2, weather_row(d, w)))
                     .collect(),
                 Err(plf::DataError::Parse { line, reason, .. }) => {
                     return Ok(rejection(
